@@ -215,11 +215,10 @@ fn topic(timing: &serde_json::Value, topic: &str, sub: &str) -> serde_json::Valu
 // ---------------------------------------------------------------------------------------
 
 #[test]
-#[ignore = "asserts real-time tracking, which a host stall of this VM breaks (fresh-clone CI saw 0.108 m vs 0.003 m max error in x); run with --ignored on a quiet machine until the comparison excludes stall windows (issue 4)"]
 fn realtime_run_tracks_like_lockstep_and_writes_every_report() {
     let _g = serial();
     let d = tempfile::tempdir().expect("tempdir");
-    let scen = scenario(d.path(), 6.0);
+    let scen = scenario(d.path(), 10.0);
     let o = run(&base_args(d.path(), &scen, "rt"), &[]);
     assert!(o.status.success(), "{}", text(&o));
     let ls = run(
@@ -235,30 +234,67 @@ fn realtime_run_tracks_like_lockstep_and_writes_every_report() {
     );
     assert!(ls.status.success(), "{}", text(&ls));
     let rt = json(&d.path().join("rt/summary.json"));
-    let lock = json(&d.path().join("ls/summary.json"));
     // Same summary format as `quadctl sim`.
     for k in ["scenario", "duration_s", "seed", "wall_time_s"] {
         assert!(rt.get(k).is_some(), "summary.json lacks {k}");
     }
-    // Tracking errors within 25 % of lockstep, plus a physical floor (1 cm, 0.01 rad) for
-    // channels whose lockstep error is near zero in this short window.
-    for (ch, floor) in [("x", 0.01), ("y", 0.01), ("z", 0.01), ("psi", 0.01)] {
-        let a = rt["adrc"][ch]["rms_error"].as_f64().expect("rt rms");
-        let b = lock["adrc"][ch]["rms_error"]
-            .as_f64()
-            .expect("lockstep rms");
+    // Tracking within 25 % of lockstep, compared instant by instant over the rows a host stall
+    // did not touch: during a stall of this VM (10–190 ms) the plant flies on the held
+    // command, as a real vehicle would, and the loop needs its settling time to take the
+    // deviation out again: with the paper's 4-fold pole at −2.5 rad/s an initial error decays
+    // as (1 + at + (at)²/2 + (at)³/6)·e^(−at), below 5 % after at = 7.75, i.e. 3.1 s; 3.5 s
+    // are excluded. A stall is a cycle woken more than half a period late or a skipped period.
+    let rtt = Table::load(&d.path().join("rt/timeseries.csv"));
+    let lst = Table::load(&d.path().join("ls/timeseries.csv"));
+    let settle = 3.5;
+    let mut stall_ends: Vec<f64> = Vec::new();
+    for i in 0..rtt.rows.len() {
+        let skipped = i > 0 && rtt.f(i, "t") - rtt.f(i - 1, "t") > 0.015;
+        if rtt.f(i, "lateness_us") > 5_000.0 || skipped {
+            stall_ends.push(rtt.f(i, "t"));
+        }
+    }
+    let lt: Vec<f64> = (0..lst.rows.len()).map(|i| lst.f(i, "t")).collect();
+    let mut kept = 0usize;
+    let mut sums = [[0.0f64; 2]; 4];
+    let mut maxs = [[0.0f64; 2]; 4];
+    for i in 0..rtt.rows.len() {
+        let t = rtt.f(i, "t");
+        if stall_ends.iter().any(|s| t >= *s && t < s + settle) {
+            continue;
+        }
+        let Some(j) = lt.iter().position(|x| (x - t).abs() < 1e-6) else {
+            continue;
+        };
+        kept += 1;
+        for (k, ch) in ["x", "y", "z", "psi"].iter().enumerate() {
+            for (m, tab, row) in [(0, &rtt, i), (1, &lst, j)] {
+                let e = tab.f(row, &format!("adrc_e_{ch}"));
+                sums[k][m] += e * e;
+                maxs[k][m] = maxs[k][m].max(e.abs());
+            }
+        }
+    }
+    assert!(
+        kept >= 200,
+        "only {kept} rows outside stall windows {stall_ends:?}"
+    );
+    // A physical floor (1 cm, 0.01 rad) for channels whose lockstep error is near zero.
+    for (k, ch) in ["x", "y", "z", "psi"].iter().enumerate() {
+        let (a, b) = (
+            (sums[k][0] / kept as f64).sqrt(),
+            (sums[k][1] / kept as f64).sqrt(),
+        );
+        let floor = 0.01;
         assert!(
             (a - b).abs() <= 0.25 * b + floor,
-            "{ch}: real-time rms {a} vs lockstep {b}\n{}",
+            "{ch}: real-time rms {a} vs lockstep {b} over {kept} rows (stalls {stall_ends:?})\n{}",
             text(&o)
         );
-        let a = rt["adrc"][ch]["max_abs_error"].as_f64().expect("rt max");
-        let b = lock["adrc"][ch]["max_abs_error"]
-            .as_f64()
-            .expect("lockstep max");
+        let (a, b) = (maxs[k][0], maxs[k][1]);
         assert!(
             a <= 1.25 * b + 4.0 * floor,
-            "{ch}: real-time max {a} vs lockstep {b}"
+            "{ch}: real-time max {a} vs lockstep {b} (stalls {stall_ends:?})"
         );
     }
     assert_eq!(rt["adrc"]["diverged"], false);
@@ -298,15 +334,14 @@ fn realtime_run_tracks_like_lockstep_and_writes_every_report() {
         ),
         "{tel} {r}"
     );
-    let t = Table::load(&d.path().join("rt/timeseries.csv"));
     assert_eq!(
-        t.rows.len() as u64,
+        rtt.rows.len() as u64,
         r["telemetry_rows"].as_u64().unwrap_or(0)
     );
     // The lockstep columns come first, identically named.
     let (lh, _) = csv(&d.path().join("ls/timeseries.csv"));
     let n = lh.iter().take_while(|h| !h.starts_with("fl_")).count();
-    assert_eq!(&t.header[..n], &lh[..n]);
+    assert_eq!(&rtt.header[..n], &lh[..n]);
     let out = String::from_utf8_lossy(&o.stdout);
     assert!(out.contains("lateness p50/p99/p99.9/max"), "{out}");
 }
@@ -407,12 +442,63 @@ fn exits(t: &Table) -> Vec<usize> {
 
 #[test]
 fn kill_9_of_sensors_failsafe_restart_and_recovery_on_fresh_data() {
+    // Sampled-truth sensors: the measurement stream is the controller's only input.
+    kill_sensors_and_recover(None);
+}
+
+#[test]
+fn kill_9_of_sensors_on_the_paper_profile_recovers_the_estimator() {
+    // Emulated IMU and GPS: the estimator must bridge the outage (or restart at a fix) and
+    // fly on the estimate again; its error against the truth is checked after recovery.
+    let t = kill_sensors_and_recover(Some("paper"));
+    let last_exit = *exits(&t).last().expect("an exit");
+    let tail: Vec<usize> = (last_exit..t.rows.len())
+        .filter(|&i| t.f(i, "t") >= t.f(last_exit, "t") + 1.0)
+        .collect();
+    assert!(
+        tail.len() >= 50,
+        "only {} rows 1 s after recovery",
+        tail.len()
+    );
+    for &i in &tail {
+        // Physical bounds: the paper GPS is good to a few cm, the closed loop on it to ~0.12 m
+        // (lockstep); the restart transient (a step on a moving vehicle) stays well below.
+        let est: f64 = ["x", "y", "z"]
+            .iter()
+            .map(|c| (t.f(i, &format!("adrc_meas_{c}")) - t.f(i, &format!("adrc_{c}"))).powi(2))
+            .sum::<f64>()
+            .sqrt();
+        assert!(
+            est < 0.25,
+            "row {i} (t {}): estimate off by {est} m",
+            t.f(i, "t")
+        );
+        for c in ["x", "y", "z"] {
+            let e = t.f(i, &format!("adrc_e_{c}")).abs();
+            assert!(
+                e < 1.0,
+                "row {i} (t {}): tracking error {c} {e} m",
+                t.f(i, "t")
+            );
+        }
+        assert_eq!(
+            t.f(i, "failsafe"),
+            0.0,
+            "row {i}: failsafe again after recovery"
+        );
+    }
+}
+
+/// Kills `sensors` mid-run and checks failsafe entry, restart and recovery; returns the
+/// recorded table.
+fn kill_sensors_and_recover(profile: Option<&str>) -> Table {
     let _g = serial();
     let d = tempfile::tempdir().expect("tempdir");
-    let scen = scenario(d.path(), 7.0);
-    // Sampled-truth sensors: the measurement stream is the controller's only input, as the
-    // IMU is with emulated sensors (see the report for the estimator's recovery).
-    let a = base_args(d.path(), &scen, "rt");
+    let scen = scenario(d.path(), 8.0);
+    let mut a = base_args(d.path(), &scen, "rt");
+    if let Some(p) = profile {
+        a.extend(["--sensors".to_string(), p.to_string()]);
+    }
     let mut child = spawn(&a);
     let run_json = d.path().join("rt/run.json");
     assert!(wait_for(Duration::from_secs(20), || run_json.exists()));
@@ -482,6 +568,7 @@ fn kill_9_of_sensors_failsafe_restart_and_recovery_on_fresh_data() {
         restarted_rows >= 50,
         "only {restarted_rows} normal rows after the restart"
     );
+    t
 }
 
 #[test]

@@ -93,6 +93,24 @@ impl Controller for AdrcController {
         self.yaw_eso.reset(m.euler[2]);
     }
 
+    fn restart_in_flight(&mut self, m: &Measurement) {
+        self.core.restart_from(m);
+        match &mut self.position {
+            PositionEsos::Paper(e) => {
+                for (i, eso) in e.iter_mut().enumerate() {
+                    eso.reset_with(&[m.position[i], m.velocity[i], m.acceleration[i]]);
+                }
+            }
+            PositionEsos::Accel(e) => {
+                for (i, eso) in e.iter_mut().enumerate() {
+                    eso.reset_with(&[m.acceleration[i]]);
+                }
+            }
+        }
+        let psi_rate = crate::controller::yaw_rate(&m.euler, &m.rates);
+        self.yaw_eso.reset_with(&[m.euler[2], psi_rate]);
+    }
+
     fn step(&mut self, input: &ControlInput) -> ControlOutput {
         let m = &input.measurement;
         let mut y = OutputDerivatives {

@@ -69,8 +69,22 @@ pub trait Controller {
     fn kind(&self) -> ControllerKind;
     /// Puts every internal state at the hover equilibrium on `setpoint` (ζ = m g).
     fn reset(&mut self, measurement: &Measurement, setpoint: &Vector4<f64>);
+    /// Restarts in flight from `measurement` without a bump: references and observers start
+    /// on the measured output *and its rates*, so the law does not first brake the vehicle to
+    /// rest (or fight a velocity its observers do not know). Allocation-free.
+    fn restart_in_flight(&mut self, measurement: &Measurement);
     /// One control sample. Allocation-free.
     fn step(&mut self, input: &ControlInput) -> ControlOutput;
+}
+
+/// ψ̇ from the body rates (ZYX Euler kinematics), 0 at the pitch singularity.
+pub fn yaw_rate(euler: &Vector3<f64>, rates: &Vector3<f64>) -> f64 {
+    let (sphi, cphi) = euler[0].sin_cos();
+    let ctheta = euler[1].cos();
+    if ctheta.abs() < 1e-6 {
+        return 0.0;
+    }
+    (rates[1] * sphi + rates[2] * cphi) / ctheta
 }
 
 /// Output derivatives of one sample for the four chains: position (y, y', y'', y''') per axis,
@@ -113,6 +127,15 @@ impl FlCore {
 
     pub fn reset(&mut self, setpoint: &Vector4<f64>) {
         self.shaper.reset(setpoint);
+        self.thrust.reset(self.design.params.hover_thrust());
+    }
+
+    /// Bumpless restart: the references start on the measured output, moving with it.
+    pub fn restart_from(&mut self, m: &Measurement) {
+        let p = [m.position[0], m.position[1], m.position[2]];
+        let v = [m.velocity[0], m.velocity[1], m.velocity[2]];
+        self.shaper
+            .reset_moving(&p, &v, m.euler[2], yaw_rate(&m.euler, &m.rates));
         self.thrust.reset(self.design.params.hover_thrust());
     }
 

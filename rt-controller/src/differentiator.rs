@@ -135,6 +135,14 @@ impl<const N: usize> Differentiator<N> {
         self.chi[0] = y0;
     }
 
+    /// Starts on the leading derivatives `chi0` = [y, y', …] (the rest at 0).
+    pub fn reset_with(&mut self, chi0: &[f64]) {
+        self.chi = SVector::zeros();
+        for (c, x) in self.chi.iter_mut().zip(chi0) {
+            *c = *x;
+        }
+    }
+
     /// χ = (y_d, y_d', …, y_d^(N−1)) at the current sample.
     pub fn output(&self) -> &SVector<f64, N> {
         &self.chi

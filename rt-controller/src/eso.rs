@@ -135,6 +135,16 @@ impl<const N: usize> LinearEso<N> {
         self.z = self.zp;
     }
 
+    /// Starts the observer on the known leading derivatives `x0` = [y, y', …] (the rest and
+    /// b̂ at 0): a restart in flight, where the output is moving.
+    pub fn reset_with(&mut self, x0: &[f64]) {
+        self.zp = SVector::zeros();
+        for (z, x) in self.zp.iter_mut().zip(x0) {
+            *z = *x;
+        }
+        self.z = self.zp;
+    }
+
     /// Measurement update with the output sample y_k; returns the corrected estimate z_k.
     pub fn correct(&mut self, y: f64) -> &SVector<f64, N> {
         let innovation = y - self.zp[0];

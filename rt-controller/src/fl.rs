@@ -31,6 +31,10 @@ impl Controller for FlController {
         self.core.reset(setpoint);
     }
 
+    fn restart_in_flight(&mut self, m: &Measurement) {
+        self.core.restart_from(m);
+    }
+
     fn step(&mut self, input: &ControlInput) -> ControlOutput {
         let m = &input.measurement;
         let p = *self.core.params();

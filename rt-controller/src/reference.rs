@@ -55,6 +55,14 @@ impl ReferenceShaper {
         self.yaw.reset(y0[3]);
     }
 
+    /// Starts on a moving output: position and velocity per axis, yaw and yaw rate.
+    pub fn reset_moving(&mut self, p: &[f64; 3], v: &[f64; 3], psi: f64, psi_rate: f64) {
+        for i in 0..3 {
+            self.position[i].reset_with(&[p[i], v[i]]);
+        }
+        self.yaw.reset_with(&[psi, psi_rate]);
+    }
+
     pub fn output(&self) -> ShapedReference {
         ShapedReference {
             position: [

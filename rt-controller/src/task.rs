@@ -17,6 +17,7 @@ use crate::estimator::config::GpsNoise;
 use crate::estimator::{Estimator, EstimatorConfig, GpsReading, ImuReading};
 use crate::failsafe::{Failsafe, FailsafeConfig, FailsafePhase, FailsafeSensing};
 use crate::model::VehicleParams;
+use crate::stall::StallLedger;
 use crate::{AdrcController, FlController};
 use msgs::{
     ControllerMode, ControllerTelemetry, FailsafeReason, GpsSample, Header, ImuSample,
@@ -280,6 +281,8 @@ pub struct ControllerTask {
     next_instant: u64,
     last_step: Option<u64>,
     cycles_without_input: u64,
+    /// Host stalls of the controller: their time is not held against the inputs' age.
+    stalls: StallLedger,
     seq: u64,
     pub counters: TaskCounters,
 }
@@ -345,6 +348,7 @@ impl ControllerTask {
             next_instant: 0,
             last_step: None,
             cycles_without_input: 0,
+            stalls: StallLedger::new(period_ns),
             seq: 0,
             counters: TaskCounters::default(),
             cfg,
@@ -481,6 +485,9 @@ impl ControllerTask {
                     self.counters.imu_held += 1;
                     t += self.period_ns;
                 }
+                if let (Some(e), false) = (self.estimator.as_mut(), self.needs_reinit) {
+                    e.bridge_outage(gap as f64 * 1e-9);
+                }
             } else if gap > self.stale_ns && self.estimator.is_some() {
                 self.resume_ns = s.header.stamp_ns;
                 // Integrating across the gap would put the estimate far off and let the
@@ -510,8 +517,7 @@ impl ControllerTask {
     }
 
     /// Re-initializes the estimator at the newest GPS fix once a fresh IMU sample is there.
-    /// Builds a new estimator (its history buffer is allocated): happens once per long
-    /// outage, never in steady state.
+    /// Restarts the existing estimator in place: allocation-free, like the rest of the cycle.
     fn try_reinit(&mut self, fresh_gps: bool) {
         let (Some(imu), Some(gps)) = (self.newest_imu, self.newest_gps) else {
             return;
@@ -527,11 +533,19 @@ impl ControllerTask {
         let m = Vector3::from(imu.mag);
         let f = Vector3::from(self.cfg.mag_field_ned);
         let yaw = (-m[1]).atan2(m[0]) - (f[1]).atan2(f[0]);
-        let t0 = self.seconds(gps.header.stamp_ns);
-        if let Ok(mut e) = Self::build_estimator(&self.cfg, &Vector3::from(gps.pos_ned), yaw, t0) {
-            let reading = self.imu_reading(&imu);
+        let fix = GpsReading {
+            stamp: self.seconds(gps.header.stamp_ns),
+            position: Vector3::from(gps.pos_ned),
+            velocity: if gps.velocity_valid() {
+                Vector3::from(gps.vel_ned)
+            } else {
+                Vector3::zeros()
+            },
+        };
+        let reading = self.imu_reading(&imu);
+        if let Some(e) = self.estimator.as_mut() {
+            e.restart_at(&fix, yaw);
             e.on_imu(&reading);
-            self.estimator = Some(e);
             self.needs_reinit = false;
             self.counters.estimator_reinits += 1;
         }
@@ -583,12 +597,12 @@ impl ControllerTask {
             return;
         }
         if !self.started {
-            let sp0 = if self.restarted {
-                current_output(&m)
+            if self.restarted {
+                // Replacing a crashed controller mid-flight: start on the moving vehicle.
+                self.restart_law(&m);
             } else {
-                self.cfg.setpoint_at(0.0)
-            };
-            self.reset_law(&m, &sp0);
+                self.reset_law(&m, &self.cfg.setpoint_at(0.0));
+            }
             self.counters.law_resets = self.counters.law_resets.saturating_sub(1);
         }
         let out = self.ctrl.step(&ControlInput {
@@ -604,6 +618,7 @@ impl ControllerTask {
     /// One control cycle.
     pub fn cycle(&mut self, inp: &CycleInput) -> CycleOutput {
         self.counters.cycles += 1;
+        self.stalls.note_wake(inp.woke_ns);
         let index = inp.index;
         let t = index as f64 * self.period_s;
         let now = inp.woke_ns;
@@ -681,12 +696,15 @@ impl ControllerTask {
             }
         }
         let input_age_ns = self.newest_input_ns.map(|s| now.saturating_sub(s));
-        // Freshness is judged at the cycle's scheduled instant, not at its wake-up: a cycle
-        // woken late by a host stall runs before the (lower-priority) producers have caught
-        // up, and that is the controller's lateness (the monitor counts it), not lost data.
-        let sched_age_ns = self
-            .newest_input_ns
-            .map(|s| inp.scheduled_ns.saturating_sub(s));
+        // Freshness is judged at the cycle's scheduled instant, not at its wake-up, and
+        // without the time the controller itself was stalled since the input's stamp: after a
+        // host stall the controller (highest priority) runs before the producers have caught
+        // up, and that is the machine's stall (the monitor counts it), not lost data.
+        let sched_age_ns = self.newest_input_ns.map(|s| {
+            inp.scheduled_ns
+                .saturating_sub(s)
+                .saturating_sub(self.stalls.absent_since(s))
+        });
         let fresh = sched_age_ns.is_some_and(|a| a <= self.stale_ns);
         if self.newest_input_ns.is_none() {
             self.cycles_without_input += 1;
@@ -759,7 +777,7 @@ impl ControllerTask {
                 // to the set-point. After a hold only, the law is still in step.
                 if self.descended {
                     if let Some(m) = measurement {
-                        self.reset_law(&m, &current_output(&m));
+                        self.restart_law(&m);
                         self.step_law(index);
                         self.next_instant = index + 1;
                     }
@@ -891,17 +909,20 @@ impl ControllerTask {
         }
     }
 
+    /// Bumpless restart on the moving vehicle (see `Controller::restart_in_flight`).
+    fn restart_law(&mut self, m: &Measurement) {
+        self.ctrl.restart_in_flight(m);
+        self.last_out = None;
+        self.started = true;
+        self.counters.law_resets = self.counters.law_resets.wrapping_add(1);
+    }
+
     fn reset_law(&mut self, m: &Measurement, setpoint: &Vector4<f64>) {
         self.ctrl.reset(m, setpoint);
         self.last_out = None;
         self.started = true;
         self.counters.law_resets = self.counters.law_resets.wrapping_add(1);
     }
-}
-
-/// The output (x, y, z, ψ) the measurement shows: a set-point the law holds without a jump.
-fn current_output(m: &Measurement) -> Vector4<f64> {
-    Vector4::new(m.position[0], m.position[1], m.position[2], m.euler[2])
 }
 
 fn finite_or(v: f64, d: f64) -> f64 {

@@ -45,6 +45,12 @@ impl AttitudeFilter {
         }
     }
 
+    /// Restarts at `euler`, keeping the learned gyro bias (a property of the sensor).
+    pub fn restart(&mut self, euler: &Vector3<f64>) {
+        self.q = UnitQuaternion::from_euler_angles(euler[0], euler[1], euler[2]);
+        self.last_correction = Vector3::zeros();
+    }
+
     pub fn quaternion(&self) -> &UnitQuaternion<f64> {
         &self.q
     }

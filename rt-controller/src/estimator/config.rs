@@ -34,6 +34,9 @@ pub struct EstimatorConfig {
     /// ... and never move the output faster than this (m/s for position, m/s² for velocity).
     pub spread_max_position_rate: f64,
     pub spread_max_velocity_rate: f64,
+    /// Acceleration the vehicle may have had, unseen, during an IMU outage (m/s², 1σ): the
+    /// observer's uncertainty grows by it across the outage, so fixes after it pass the gate.
+    pub outage_accel_std: f64,
 }
 
 impl Default for EstimatorConfig {
@@ -53,6 +56,7 @@ impl Default for EstimatorConfig {
             spread_time_constant_s: 0.1,
             spread_max_position_rate: 0.2,
             spread_max_velocity_rate: 3.0,
+            outage_accel_std: 3.0,
         }
     }
 }
@@ -128,6 +132,7 @@ impl EstimatorConfig {
             0.0,
             1e4,
         )?;
+        check("outage_accel_std", self.outage_accel_std, 0.0, 1e3)?;
         Ok(())
     }
 }

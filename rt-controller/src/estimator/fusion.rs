@@ -149,6 +149,23 @@ impl Estimator {
         }
     }
 
+    /// Carries the estimate across an IMU outage of `gap` seconds that the caller bridged
+    /// (with held samples): widens the uncertainty by what the vehicle may have done unseen.
+    pub fn bridge_outage(&mut self, gap: f64) {
+        self.observer.widen(gap, self.cfg.outage_accel_std);
+    }
+
+    /// Starts over after a long outage at a GPS fix (`fix.stamp`), heading `yaw`, level (the
+    /// failsafe levels the vehicle): what a new estimator would do, without allocating, and
+    /// keeping the learned sensor biases. The fix counts as accepted.
+    pub fn restart_at(&mut self, fix: &GpsReading, yaw: f64) {
+        self.observer
+            .restart(fix.stamp, &fix.position, &fix.velocity);
+        self.attitude.restart(&Vector3::new(0.0, 0.0, yaw));
+        self.last_imu = None;
+        self.t0 = fix.stamp;
+    }
+
     pub fn output(&self, now: f64) -> EstimatorOutput {
         let gyro = self.last_imu.map_or(Vector3::zeros(), |s| s.gyro);
         let since = now - self.observer.last_fix.unwrap_or(self.t0);

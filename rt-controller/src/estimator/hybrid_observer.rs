@@ -148,6 +148,53 @@ impl HybridObserver {
         }
     }
 
+    /// Widens the position/velocity uncertainty after an IMU outage of `gap` seconds during
+    /// which the vehicle may have had an unseen acceleration of `accel_std` (1σ, white over
+    /// the gap): without it the first fixes after the outage fail the innovation gate and the
+    /// estimate never comes back.
+    pub fn widen(&mut self, gap: f64, accel_std: f64) {
+        let (g, a2) = (gap.max(0.0), accel_std * accel_std);
+        let q = Matrix3::new(
+            g.powi(4) / 4.0,
+            g.powi(3) / 2.0,
+            0.0,
+            g.powi(3) / 2.0,
+            g * g,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+        ) * a2;
+        for i in 0..3 {
+            self.p[i] += q;
+        }
+    }
+
+    /// Starts over at a fix (time `t`) after a long outage: position and velocity from it with
+    /// the fix's own uncertainty, the learned bias and its uncertainty kept (a property of the
+    /// sensor, not of the flight), the history and pending corrections dropped. Allocates
+    /// nothing.
+    pub fn restart(&mut self, t: f64, position: &Vector3<f64>, velocity: &Vector3<f64>) {
+        self.t = t;
+        for i in 0..3 {
+            let pbb = self.p[i][(2, 2)];
+            self.x[i] = Vector3::new(position[i], velocity[i], self.x[i][2]);
+            self.p[i] = Matrix3::from_diagonal(&Vector3::new(
+                self.tune.gps_position_std[i].powi(2),
+                self.tune.gps_velocity_std.powi(2),
+                pbb,
+            ));
+        }
+        self.head = 0;
+        self.len = 0;
+        self.pending_p = Vector3::zeros();
+        self.pending_v = Vector3::zeros();
+        self.last_fix = Some(t);
+        self.last_innovation = Vector3::zeros();
+        self.accepted += 1;
+        self.remember();
+    }
+
     /// Oldest stamp a GPS sample may carry.
     pub fn oldest(&self) -> f64 {
         if self.len == 0 {
