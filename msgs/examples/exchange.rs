@@ -21,7 +21,7 @@
 //! unique pair per run keeps parallel runs apart and makes cleanup a plain `rm`.
 
 use msgs::iceoryx2::prelude::{
-    ipc, set_log_level_from_env_or, Config, FileName, LogLevel, Node, NodeBuilder, NodeName,
+    set_log_level_from_env_or, Config, FileName, LogLevel, Node, NodeBuilder, NodeName,
     Path as IoxPath, PortFactory, SemanticString,
 };
 use msgs::{open_service, publisher, subscriber, Header, HealthStats, Message, ServiceNames};
@@ -145,22 +145,22 @@ fn config(args: &Args) -> Result<Config, String> {
     Ok(cfg)
 }
 
-fn node(args: &Args, cfg: &Config) -> Result<Node<ipc::Service>, String> {
+fn node(args: &Args, cfg: &Config) -> Result<Node<msgs::Transport>, String> {
     let name = NodeName::new(&format!("exchange-{}", args.role.name()))
         .map_err(|e| format!("node name: {e:?}"))?;
     NodeBuilder::new()
         .name(&name)
         .config(cfg)
-        .create::<ipc::Service>()
+        .create::<msgs::Transport>()
         .map_err(|e| format!("creating the iceoryx2 node: {e:?}"))
 }
 
 /// Sleeps one idle period; `Err` on SIGINT/SIGTERM (the node then cleans up on drop).
-fn idle(node: &Node<ipc::Service>) -> Result<(), String> {
+fn idle(node: &Node<msgs::Transport>) -> Result<(), String> {
     node.wait(IDLE).map_err(|e| format!("interrupted: {e:?}"))
 }
 
-fn run_pub(args: &Args, node: &Node<ipc::Service>, names: &ServiceNames) -> Result<(), String> {
+fn run_pub(args: &Args, node: &Node<msgs::Transport>, names: &ServiceNames) -> Result<(), String> {
     let data = open_service::<_, TruthState>(node, names).map_err(|e| e.to_string())?;
     let tx = publisher(&data).map_err(|e| e.to_string())?;
     let acks = open_service::<_, HealthStats>(node, names).map_err(|e| e.to_string())?;
@@ -275,7 +275,7 @@ impl Tally {
     }
 }
 
-fn run_sub(args: &Args, node: &Node<ipc::Service>, names: &ServiceNames) -> Result<(), String> {
+fn run_sub(args: &Args, node: &Node<msgs::Transport>, names: &ServiceNames) -> Result<(), String> {
     let data = open_service::<_, TruthState>(node, names).map_err(|e| e.to_string())?;
     let rx = subscriber(&data).map_err(|e| e.to_string())?;
     let acks = open_service::<_, HealthStats>(node, names).map_err(|e| e.to_string())?;

@@ -10,9 +10,11 @@ pub mod inbox;
 pub mod invalid;
 pub mod messages;
 pub mod names;
+pub mod pooled_rc;
 pub mod runenv;
 pub mod seq;
 pub mod service;
+pub mod transport;
 
 pub use header::{Header, Message};
 pub use inbox::{Inbox, FUTURE_TOLERANCE_NS};
@@ -25,7 +27,8 @@ pub use messages::{
 pub use names::{NameError, ServiceNames, Topic};
 pub use runenv::{cleanup_dead_nodes, Role, RunEnv, RunEnvError};
 pub use seq::{SeqEvent, SeqTracker};
-pub use service::{open_service, publisher, subscriber, Qos, ServiceError};
+pub use service::{open_service, publisher, subscriber, Qos, ServiceError, MAX_LOANS};
+pub use transport::{prefill_publisher, RtIpc, Transport};
 
 /// The iceoryx2 this crate was built against: use it, so every process runs one version.
 pub use iceoryx2;

@@ -9,6 +9,7 @@
 //! service of the run.
 
 use crate::names::{NameError, ServiceNames};
+use crate::transport::Transport;
 use iceoryx2::config::Config;
 use iceoryx2::node::{Node, NodeBuilder, NodeState};
 use iceoryx2::prelude::*;
@@ -115,7 +116,7 @@ impl RunEnv {
 
     /// A node of the run. iceoryx2's own signal handling is off: every process handles SIGINT
     /// and SIGTERM itself and drops its ports on the way out.
-    pub fn node(&self, name: &str, role: Role) -> Result<Node<ipc::Service>, RunEnvError> {
+    pub fn node(&self, name: &str, role: Role) -> Result<Node<Transport>, RunEnvError> {
         let err = |detail: String| RunEnvError::Node {
             name: name.to_string(),
             detail,
@@ -126,7 +127,7 @@ impl RunEnv {
             .name(&node_name)
             .config(&config)
             .signal_handling_mode(SignalHandlingMode::Disabled)
-            .create::<ipc::Service>()
+            .create::<Transport>()
             .map_err(|e| err(format!("{e:?}")))
     }
 
@@ -214,7 +215,7 @@ pub struct Cleanup {
 pub fn cleanup_dead_nodes(config: &Config) -> Cleanup {
     let mut c = Cleanup::default();
     let mut dead = Vec::new();
-    let _ = Node::<ipc::Service>::list(config, |state| {
+    let _ = Node::<Transport>::list(config, |state| {
         if let NodeState::Dead(view) = state {
             dead.push(view);
         }

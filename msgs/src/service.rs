@@ -110,14 +110,23 @@ pub fn open_service<S: iceoryx2::service::Service, M: Message>(
         .map_err(|e| err("open_or_create", name, format!("{e:?}")))
 }
 
-/// A publisher on `svc`. Two loans: one being written while one is in flight.
+/// Samples a publisher can have on loan at once: one being written while one is in flight.
+pub const MAX_LOANS: usize = 2;
+
+/// A publisher on `svc` with [`MAX_LOANS`] loans, its thread's handle pool already filled for
+/// them ([`crate::prefill_publisher`]): with [`crate::Transport`] publishing on this thread
+/// then never allocates. Create it on the thread that publishes, before the RT loop.
 pub fn publisher<S: iceoryx2::service::Service, M: Message>(
     svc: &PubSubFactory<S, M, ()>,
 ) -> Result<Publisher<S, M, ()>, ServiceError> {
-    svc.publisher_builder()
-        .max_loaned_samples(2)
+    let p = svc
+        .publisher_builder()
+        .max_loaned_samples(MAX_LOANS)
         .create()
-        .map_err(|e| err("publisher", svc.name().as_str(), format!("{e:?}")))
+        .map_err(|e| err("publisher", svc.name().as_str(), format!("{e:?}")))?;
+    crate::transport::prefill_publisher(&p, MAX_LOANS)
+        .map_err(|e| err("prefill", svc.name().as_str(), format!("{e:?}")))?;
+    Ok(p)
 }
 
 /// A subscriber on `svc` with the topic's full buffer.

@@ -39,7 +39,7 @@ fn roundtrip<S: Service, M: Message + PartialEq>(node: &Node<S>, names: &Service
 #[test]
 fn every_message_round_trips_over_ipc() {
     quiet();
-    let node = NodeBuilder::new().create::<ipc::Service>().expect("node");
+    let node = NodeBuilder::new().create::<Transport>().expect("node");
     let n = names("ipc");
     roundtrip(&node, &n, truth(7));
     roundtrip(&node, &n, imu(7));
@@ -70,8 +70,8 @@ fn every_message_round_trips_over_local() {
 fn a_second_node_opens_the_same_service_and_receives() {
     quiet();
     let n = names("open");
-    let a = NodeBuilder::new().create::<ipc::Service>().expect("node a");
-    let b = NodeBuilder::new().create::<ipc::Service>().expect("node b");
+    let a = NodeBuilder::new().create::<Transport>().expect("node a");
+    let b = NodeBuilder::new().create::<Transport>().expect("node b");
     let svc_a = open_service::<_, ImuSample>(&a, &n).expect("create");
     let svc_b = open_service::<_, ImuSample>(&b, &n).expect("open with the same QoS");
     let sub = subscriber(&svc_b).expect("subscriber");
@@ -86,7 +86,7 @@ fn asking_for_more_than_the_creator_fails_to_open() {
     // The pitfall open_service exists for: on open, requested values are minimums.
     quiet();
     let n = names("minimums");
-    let node = NodeBuilder::new().create::<ipc::Service>().expect("node");
+    let node = NodeBuilder::new().create::<Transport>().expect("node");
     let _svc = open_service::<_, GpsSample>(&node, &n).expect("create");
     let q = Topic::Gps.qos();
     let open = |buffer: usize| {
@@ -114,7 +114,7 @@ fn asking_for_more_than_the_creator_fails_to_open() {
 fn overflow_drops_the_oldest_and_the_gap_is_counted() {
     quiet();
     let n = names("overflow");
-    let node = NodeBuilder::new().create::<ipc::Service>().expect("node");
+    let node = NodeBuilder::new().create::<Transport>().expect("node");
     let svc = open_service::<_, GpsSample>(&node, &n).expect("service");
     let sub = subscriber(&svc).expect("subscriber");
     let publ = publisher(&svc).expect("publisher");
@@ -136,7 +136,7 @@ fn overflow_drops_the_oldest_and_the_gap_is_counted() {
 fn invalid_messages_are_dropped_and_counted_by_the_inbox() {
     quiet();
     let n = names("reject");
-    let node = NodeBuilder::new().create::<ipc::Service>().expect("node");
+    let node = NodeBuilder::new().create::<Transport>().expect("node");
     let svc = open_service::<_, ImuSample>(&node, &n).expect("service");
     let sub = subscriber(&svc).expect("subscriber");
     let publ = publisher(&svc).expect("publisher");

@@ -1,8 +1,10 @@
-//! The per-cycle path (timer wake-up, ADRC step, deadline accounting) allocates nothing.
+//! The per-cycle path (timer wake-up, ADRC step, deadline accounting) allocates nothing, and
+//! neither does the controller process's whole cycle with iceoryx2 publish and receive on every
+//! topic it uses, over the product's `msgs::Transport` (`RtIpc`, pooled per-sample handles).
 //!
-//! A counting global allocator counts alloc/realloc calls made by the measuring thread only
-//! (a thread-local gate and a thread-local count), so the harness's own threads and the other
-//! tests running in parallel cannot disturb the count.
+//! A counting global allocator counts alloc/realloc/dealloc calls made by the measuring thread
+//! only (a thread-local gate and thread-local counts), so the harness's own threads and the
+//! other tests running in parallel cannot disturb the count.
 
 use nalgebra::{Vector3, Vector4};
 use rt_controller::rt::{
@@ -21,12 +23,21 @@ thread_local! {
     // const-initialized, no destructor: reading them never allocates. Per thread, so tests
     // running in parallel cannot count each other's allocations.
     static GATED: Cell<bool> = const { Cell::new(false) };
+    /// alloc + alloc_zeroed + realloc calls.
     static ALLOCS: Cell<u64> = const { Cell::new(0) };
+    static REALLOCS: Cell<u64> = const { Cell::new(0) };
+    static DEALLOCS: Cell<u64> = const { Cell::new(0) };
 }
 
 fn count() {
     if GATED.with(|g| g.get()) {
         ALLOCS.with(|a| a.set(a.get() + 1));
+    }
+}
+
+fn count_in(c: &'static std::thread::LocalKey<Cell<u64>>) {
+    if GATED.with(|g| g.get()) {
+        c.with(|a| a.set(a.get() + 1));
     }
 }
 
@@ -42,9 +53,11 @@ unsafe impl GlobalAlloc for Counting {
     }
     unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
         count();
+        count_in(&REALLOCS);
         System.realloc(ptr, layout, new_size)
     }
     unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        count_in(&DEALLOCS);
         System.dealloc(ptr, layout)
     }
 }
@@ -75,6 +88,17 @@ fn counter_sees_a_deliberate_allocation() {
         black_box(v)
     });
     assert!(n >= 2, "alloc + realloc must both count, got {n}");
+    let v = black_box(Vec::<u8>::with_capacity(1));
+    let (c, ()) = gated(|| {
+        let mut v = v;
+        v.extend_from_slice(&[1, 2, 3, 4, 5, 6, 7, 8, 9]);
+        drop(black_box(v));
+    });
+    assert!(c.reallocs >= 1, "{c:?}");
+    assert_eq!(
+        c.deallocs, 1,
+        "the counting allocator must see the free, {c:?}"
+    );
 }
 
 #[test]
@@ -147,35 +171,52 @@ fn rt_cycle_path_allocates_nothing() {
     assert_eq!(allocs, 0, "the per-cycle path allocated {allocs} times");
 }
 
-/// Allocations made by `f` on this thread (no reset: nests inside other counting).
-fn gated<R>(f: impl FnOnce() -> R) -> (u64, R) {
-    let before = ALLOCS.with(|a| a.get());
+/// Global-allocator calls made on this thread.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+struct Counts {
+    /// alloc, alloc_zeroed and realloc
+    allocs: u64,
+    reallocs: u64,
+    deallocs: u64,
+}
+
+impl Counts {
+    fn now() -> Self {
+        Self {
+            allocs: ALLOCS.with(|a| a.get()),
+            reallocs: REALLOCS.with(|a| a.get()),
+            deallocs: DEALLOCS.with(|a| a.get()),
+        }
+    }
+    fn since(self, before: Self) -> Self {
+        Self {
+            allocs: self.allocs - before.allocs,
+            reallocs: self.reallocs - before.reallocs,
+            deallocs: self.deallocs - before.deallocs,
+        }
+    }
+    fn add(&mut self, o: Self) {
+        self.allocs += o.allocs;
+        self.reallocs += o.reallocs;
+        self.deallocs += o.deallocs;
+    }
+}
+
+/// Allocator calls made by `f` on this thread (no reset: nests inside other counting).
+fn gated<R>(f: impl FnOnce() -> R) -> (Counts, R) {
+    let before = Counts::now();
     let was = GATED.with(|g| g.replace(true));
     let r = f();
     GATED.with(|g| g.set(was));
-    (ALLOCS.with(|a| a.get()) - before, r)
+    (Counts::now().since(before), r)
 }
 
-/// The controller process's real cycle — drain the IMU/GPS subscribers (validation, sequence
-/// accounting), estimator, ADRC law, freshness/failsafe logic, deadline accounting, run
-/// control and health — over iceoryx2 `ipc::Service` as in the process, 10 000 cycles:
-/// no allocation. Publishing the two messages of a cycle allocates exactly one small
-/// reference count per message inside iceoryx2 0.10 (`Publisher::loan_uninit` builds an
-/// `Rc<ChunkMutSharedState>`); that is counted exactly, so any further allocation fails.
-#[test]
-fn controller_node_cycle_allocates_nothing_but_iceoryx2s_loan() {
-    use msgs::iceoryx2::prelude::*;
-    use msgs::{GpsSample, Header, ImuSample, ServiceNames, GPS_POS_VALID, GPS_VEL_VALID};
+const RUN: u64 = 0xa110c;
+
+fn controller_task(start: u64) -> rt_controller::task::ControllerTask {
     use rt_controller::estimator::EstimatorConfig;
     use rt_controller::failsafe::FailsafeConfig;
-    use rt_controller::node::ControllerNode;
-    use rt_controller::rt::Wake;
     use rt_controller::task::{ControllerTask, ControllerTaskConfig, GpsSheet, MeasurementSource};
-
-    const RUN: u64 = 0xa110c;
-    const P: u64 = 10_000_000;
-    const START: u64 = 1_000_000_000;
-    set_log_level(LogLevel::Error);
     let cfg = ControllerTaskConfig {
         controller_kind: "adrc".into(),
         vehicle: VehicleParams::PAPER,
@@ -201,40 +242,112 @@ fn controller_node_cycle_allocates_nothing_but_iceoryx2s_loan() {
         recovery_cycles: 5,
         reinit_after_s: 1.0,
     };
-    let mut task = ControllerTask::new(cfg, RUN, START, false).expect("task");
-    let node = NodeBuilder::new().create::<ipc::Service>().expect("node");
+    ControllerTask::new(cfg, RUN, start, false).expect("task")
+}
+
+/// Drains `sub`, returns how many samples it held.
+fn drain_all<S: msgs::iceoryx2::service::Service, M: msgs::Message>(
+    sub: &msgs::iceoryx2::port::subscriber::Subscriber<S, M, ()>,
+) -> u64 {
+    let mut n = 0;
+    while let Ok(Some(s)) = sub.receive() {
+        black_box(*s.payload());
+        n += 1;
+    }
+    n
+}
+
+/// The controller process's real cycle (estimator mode) — drain the IMU/GPS/run-control
+/// subscribers (validation, sequence accounting), estimator, ADRC law, freshness/failsafe
+/// logic, deadline accounting, publish motor command and telemetry, health every 100th cycle —
+/// over the product's `msgs::Transport` as in the process, 10 000 cycles. The peers are in the
+/// loop too: sensors/supervisor publish IMU, GPS and run control; plant and
+/// recorder receive motor, telemetry and health. After set-up (which fills the `PooledRc`
+/// pool, see `msgs::publisher`) the whole loop makes no allocator call at all: no alloc, no
+/// realloc, no dealloc.
+#[test]
+fn controller_node_cycle_with_iceoryx2_io_allocates_nothing() {
+    use msgs::iceoryx2::prelude::*;
+    use msgs::{
+        ControllerTelemetry, GpsSample, Header, HealthStats, ImuSample, MotorCommand, RunControl,
+        ServiceNames, Transport, GPS_POS_VALID, GPS_VEL_VALID,
+    };
+    use rt_controller::node::ControllerNode;
+    use rt_controller::rt::Wake;
+
+    const P: u64 = 10_000_000;
+    const START: u64 = 1_000_000_000;
+    set_log_level(LogLevel::Error);
+    // ---- set-up: allocation allowed ----
+    let mut task = controller_task(START);
+    let node = NodeBuilder::new().create::<Transport>().expect("node");
     let names = ServiceNames::new(&format!("alloc{}", std::process::id())).expect("names");
     let mut ports = ControllerNode::new(&node, &names, RUN, 0).expect("ports");
     let imu_pub = msgs::publisher(&msgs::open_service::<_, ImuSample>(&node, &names).expect("svc"))
         .expect("imu pub");
     let gps_pub = msgs::publisher(&msgs::open_service::<_, GpsSample>(&node, &names).expect("svc"))
         .expect("gps pub");
+    let ctl_pub =
+        msgs::publisher(&msgs::open_service::<_, RunControl>(&node, &names).expect("svc"))
+            .expect("control pub");
+    let motor_sub =
+        msgs::subscriber(&msgs::open_service::<_, MotorCommand>(&node, &names).expect("svc"))
+            .expect("motor sub");
+    let tel_sub = msgs::subscriber(
+        &msgs::open_service::<_, ControllerTelemetry>(&node, &names).expect("svc"),
+    )
+    .expect("telemetry sub");
+    let health_sub =
+        msgs::subscriber(&msgs::open_service::<_, HealthStats>(&node, &names).expect("svc"))
+            .expect("health sub");
     let mut monitor = DeadlineMonitor::new(MonitorConfig::new(P)).expect("monitor");
-    let (mut in_cycle, mut in_publish, mut published) = (0u64, 0u64, 0u64);
+
+    let (mut in_cycle, mut in_publish, mut in_peers) =
+        (Counts::default(), Counts::default(), Counts::default());
+    let (mut published, mut received) = (0u64, 0u64);
+    let mut pool_before = msgs::pooled_rc::stats();
     let mut counting = false;
     for k in 0..200 + ITERATIONS as u64 {
         if k == 200 {
             // Warm-up done (first fix, first law step, port connections).
             counting = true;
+            pool_before = msgs::pooled_rc::stats();
         }
-        // The sensors' side (not the controller's loop): one IMU sample per cycle, a GPS
-        // fix every 10th, published before the IMU sample of the same instant.
         let stamp = START + k * P;
-        let w = (k as f64 * 0.37).sin() * 0.05;
-        if k.is_multiple_of(10) {
-            let _ = gps_pub.send_copy(GpsSample {
-                header: Header::new(RUN, k / 10, stamp, stamp + 200_000),
-                pos_ned: [0.001 * w, 0.0, -1.0],
-                vel_ned: [0.0; 3],
-                valid: GPS_POS_VALID | GPS_VEL_VALID,
-                reserved: [0; 7],
+        // The peers' publishing (sensors, supervisor): one IMU sample per cycle, a GPS fix
+        // every 10th (before the IMU sample of the same instant), run control
+        // every 100th.
+        let (c, n) = gated(|| {
+            let mut n = 0u64;
+            let w = (k as f64 * 0.37).sin() * 0.05;
+            if k.is_multiple_of(10) {
+                let _ = gps_pub.send_copy(GpsSample {
+                    header: Header::new(RUN, k / 10, stamp, stamp + 200_000),
+                    pos_ned: [0.001 * w, 0.0, -1.0],
+                    vel_ned: [0.0; 3],
+                    valid: GPS_POS_VALID | GPS_VEL_VALID,
+                    reserved: [0; 7],
+                });
+                n += 1;
+            }
+            let _ = imu_pub.send_copy(ImuSample {
+                header: Header::new(RUN, k, stamp, stamp + 300_000),
+                gyro: [0.01 * w, -0.01 * w, 0.0],
+                accel: [w, -w, -9.81 + w],
+                mag: [0.5, 0.0, 0.866],
             });
-        }
-        let _ = imu_pub.send_copy(ImuSample {
-            header: Header::new(RUN, k, stamp, stamp + 300_000),
-            gyro: [0.01 * w, -0.01 * w, 0.0],
-            accel: [w, -w, -9.81 + w],
-            mag: [0.5, 0.0, 0.866],
+            n += 1;
+            if k.is_multiple_of(100) {
+                let _ = ctl_pub.send_copy(RunControl {
+                    header: Header::new(RUN, k / 100, stamp, stamp + 100_000),
+                    start_ns: START,
+                    scenario_time_ns: k * P,
+                    stop: 0,
+                    reserved: [0; 7],
+                });
+                n += 1;
+            }
+            n
         });
         let wake = Wake {
             scheduled_ns: stamp + 600_000,
@@ -244,45 +357,104 @@ fn controller_node_cycle_allocates_nothing_but_iceoryx2s_loan() {
             index: k,
         };
         // The controller's loop body, as in the process.
-        let (n, out) = gated(|| {
+        let (cy, out) = gated(|| {
             let out = ports.compute(&mut task, &wake, 20_000);
             let v = monitor.record(&wake, 20_000, out.input_age_ns);
             task.note_deadline(v.missed);
             ports.poll_control();
-            // The health message's percentiles (its publication is counted below).
-            std::hint::black_box(monitor.lateness_p50_p99_max());
+            black_box(monitor.lateness_p50_p99_max());
             out
         });
-        let (mut p, ()) = gated(|| ports.publish(&out));
+        let (mut pc, ()) = gated(|| ports.publish(&out));
+        let mut own = 2;
         if k.is_multiple_of(100) {
             let (h, ()) = gated(|| {
                 ports.publish_health(&monitor.counters(), monitor.lateness_p50_p99_max(), 0, 1)
             });
-            p += h;
-            if counting {
-                published += 1;
-            }
+            pc.add(h);
+            own += 1;
         }
+        // The receiving peers (plant, recorder).
+        let (rc, got) =
+            gated(|| drain_all(&motor_sub) + drain_all(&tel_sub) + drain_all(&health_sub));
         if counting {
-            in_cycle += n;
-            in_publish += p;
-            published += 2;
+            in_cycle.add(cy);
+            in_publish.add(pc);
+            in_peers.add(c);
+            in_peers.add(rc);
+            published += n + own;
+            received += got;
         }
     }
+    let pool = msgs::pooled_rc::stats();
     let c = task.counters;
-    eprintln!("controller cycle: {c:?}; allocations: cycle {in_cycle}, publish {in_publish} for {published} messages");
+    eprintln!(
+        "controller cycle over Transport: {c:?}\n  allocator calls in {ITERATIONS} cycles: \
+         cycle {in_cycle:?}, controller publish {in_publish:?}, peers {in_peers:?}\n  \
+         {published} messages published, {received} received by the peers; pool before \
+         {pool_before:?}, after {pool:?}"
+    );
     assert_eq!(c.cycles, 200 + ITERATIONS as u64);
     assert_eq!(c.failsafe_entries, 0, "{c:?}");
     assert!(c.law_steps >= ITERATIONS as u64, "{c:?}");
     assert!(c.gps_used >= (ITERATIONS / 10) as u64, "{c:?}");
     assert!(ports.imu.seq.received >= ITERATIONS as u64);
+    assert!(ports.control.seq.received >= (ITERATIONS / 100) as u64);
+    assert!(!ports.stop_requested);
     assert_eq!(ports.send_errors, 0);
+    assert_eq!(ports.receive_errors, 0);
+    // Motor + telemetry every cycle, health every 100th.
+    assert_eq!(received, 2 * ITERATIONS as u64 + (ITERATIONS / 100) as u64);
+    let zero = Counts::default();
+    assert_eq!(in_cycle, zero, "the controller cycle called the allocator");
     assert_eq!(
-        in_cycle, 0,
-        "the controller cycle allocated {in_cycle} times"
+        in_publish, zero,
+        "the controller's publishing called the allocator"
     );
     assert_eq!(
-        in_publish, published,
-        "publishing must allocate exactly iceoryx2's one Rc per loan"
+        in_peers, zero,
+        "the peers' publish/receive called the allocator"
     );
+    // Every publish took its handle block from the pool, none from the system.
+    assert_eq!(pool.system_allocs, pool_before.system_allocs, "{pool:?}");
+    assert_eq!(pool.reuses - pool_before.reuses, published, "{pool:?}");
+    assert_eq!(pool.returns - pool_before.returns, published, "{pool:?}");
+}
+
+/// Control for the test above: the same publishing over plain `ipc::Service` calls the
+/// allocator (iceoryx2 0.10 builds an `Rc` per loan and frees it after the send), so the
+/// counter does see iceoryx2's allocations and the zero above is `RtIpc`'s doing.
+#[test]
+fn plain_ipc_service_publishing_allocates_per_message() {
+    use msgs::iceoryx2::prelude::*;
+    use msgs::{Header, ImuSample, ServiceNames};
+    const N: u64 = 1_000;
+    set_log_level(LogLevel::Error);
+    let node = NodeBuilder::new().create::<ipc::Service>().expect("node");
+    let names = ServiceNames::new(&format!("allocplain{}", std::process::id())).expect("names");
+    let svc = msgs::open_service::<_, ImuSample>(&node, &names).expect("svc");
+    let sub = msgs::subscriber(&svc).expect("sub");
+    let publ = msgs::publisher(&svc).expect("pub");
+    for k in 0..10 {
+        let _ = publ.send_copy(ImuSample {
+            header: Header::new(RUN, k, 1, 2),
+            ..ImuSample::default()
+        });
+        drain_all(&sub);
+    }
+    let (c, got) = gated(|| {
+        let mut got = 0;
+        for k in 10..10 + N {
+            let _ = publ.send_copy(ImuSample {
+                header: Header::new(RUN, k, 1, 2),
+                ..ImuSample::default()
+            });
+            got += drain_all(&sub);
+        }
+        got
+    });
+    eprintln!("plain ipc::Service: {N} publishes, {got} received, allocator calls {c:?}");
+    assert_eq!(got, N);
+    assert!(c.allocs >= N, "expected ≥ 1 allocation per publish, {c:?}");
+    assert!(c.deallocs >= N, "expected ≥ 1 free per publish, {c:?}");
 }

@@ -6,14 +6,16 @@ use super::{apply_rt, iox_err, IpcError, IpcParams, PubOutcome, SubOutcome, Tall
 use crate::stats::{new_hist, Buckets};
 use iceoryx2::node::Node;
 use iceoryx2::prelude::*;
+// The product's service type, so the bench measures what the processes use.
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
+use msgs::Transport;
 use rt_controller::rt::{now_ns, PeriodicTimer};
 use std::time::Duration;
 
 /// Subscriber buffer: 64 samples, the product's IMU / motor topic QoS.
 const BUFFER: usize = 64;
 
-fn node(p: &IpcParams, role: &str) -> Result<Node<ipc::Service>, IpcError> {
+fn node(p: &IpcParams, role: &str) -> Result<Node<Transport>, IpcError> {
     let mut cfg = Config::default();
     cfg.global.prefix = FileName::new(p.iox_prefix.as_bytes()).map_err(|e| iox_err("prefix", e))?;
     if let Some(root) = &p.iox_root {
@@ -25,14 +27,14 @@ fn node(p: &IpcParams, role: &str) -> Result<Node<ipc::Service>, IpcError> {
         .name(&name)
         .config(&cfg)
         .signal_handling_mode(SignalHandlingMode::Disabled)
-        .create::<ipc::Service>()
+        .create::<Transport>()
         .map_err(|e| iox_err("node", e))
 }
 
 fn service<T: Stamped>(
-    node: &Node<ipc::Service>,
+    node: &Node<Transport>,
     p: &IpcParams,
-) -> Result<PubSubFactory<ipc::Service, T, ()>, IpcError> {
+) -> Result<PubSubFactory<Transport, T, ()>, IpcError> {
     let name = ServiceName::new(&p.service).map_err(|e| iox_err("service name", e))?;
     node.service_builder(&name)
         .publish_subscribe::<T>()
@@ -47,9 +49,9 @@ fn service<T: Stamped>(
 }
 
 fn event_service(
-    node: &Node<ipc::Service>,
+    node: &Node<Transport>,
     p: &IpcParams,
-) -> Result<iceoryx2::service::port_factory::event::PortFactory<ipc::Service>, IpcError> {
+) -> Result<iceoryx2::service::port_factory::event::PortFactory<Transport>, IpcError> {
     let name = ServiceName::new(&p.service).map_err(|e| iox_err("service name", e))?;
     node.service_builder(&name)
         .event()
@@ -126,7 +128,7 @@ fn subscriber<T: Stamped>(
         (Variant::IoxEvent, Some(listener)) => {
             let ws = WaitSetBuilder::new()
                 .signal_handling_mode(SignalHandlingMode::Disabled)
-                .create::<ipc::Service>()
+                .create::<Transport>()
                 .map_err(|e| iox_err("waitset", e))?;
             let guard = ws
                 .attach_notification(&listener)

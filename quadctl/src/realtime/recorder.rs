@@ -8,7 +8,7 @@ use crate::lockstep::{RunRecord, Sample};
 use anyhow::{Context, Result};
 use msgs::iceoryx2::node::Node;
 use msgs::iceoryx2::port::subscriber::Subscriber;
-use msgs::iceoryx2::prelude::ipc;
+use msgs::Transport;
 use msgs::{
     open_service, subscriber, ControllerMode, ControllerTelemetry, FailsafeReason, HealthStats,
     Inbox, ProcessKind, ServiceNames, TruthState,
@@ -69,9 +69,9 @@ pub struct RecorderStats {
 }
 
 pub struct Recorder {
-    tel_sub: Subscriber<ipc::Service, ControllerTelemetry, ()>,
-    truth_sub: Subscriber<ipc::Service, TruthState, ()>,
-    health_sub: Subscriber<ipc::Service, HealthStats, ()>,
+    tel_sub: Subscriber<Transport, ControllerTelemetry, ()>,
+    truth_sub: Subscriber<Transport, TruthState, ()>,
+    health_sub: Subscriber<Transport, HealthStats, ()>,
     pub telemetry: Inbox<ControllerTelemetry>,
     pub truth: Inbox<TruthState>,
     health: BTreeMap<u8, Inbox<HealthStats>>,
@@ -102,7 +102,7 @@ pub struct Recorder {
 impl Recorder {
     #[allow(clippy::too_many_arguments)]
     pub fn new(
-        node: &Node<ipc::Service>,
+        node: &Node<Transport>,
         names: &ServiceNames,
         run_id: u64,
         out_dir: &Path,

@@ -8,7 +8,6 @@ use crate::report;
 use crate::summary::{ControllerSummary, RunSummary};
 use anyhow::{anyhow, bail, Context, Result};
 use msgs::iceoryx2::port::publisher::Publisher;
-use msgs::iceoryx2::prelude::ipc;
 use msgs::{
     cleanup_dead_nodes, open_service, publisher, Header, ProcessKind, Role, RunControl, RunEnv,
 };
@@ -233,7 +232,7 @@ fn supervise(
         sc.sensors.profile,
     )?;
     let control_svc = open_service::<_, RunControl>(&node, env.names())?;
-    let control: Publisher<ipc::Service, RunControl, ()> = publisher(&control_svc)?;
+    let control: Publisher<msgs::Transport, RunControl, ()> = publisher(&control_svc)?;
 
     let cpu_start = CpuTimes::read();
     let start_ns = now_ns() + (opts.startup_margin_s * 1e9) as u64;
