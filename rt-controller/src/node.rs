@@ -4,7 +4,8 @@
 //!
 //! [`ControllerNode::cycle`] is the body of the RT loop: drain without blocking, run the task,
 //! publish. It allocates nothing (drain buffers are fixed arrays sized to the subscriber
-//! buffers; iceoryx2's receive and loan/send use pre-allocated shared memory).
+//! buffers; iceoryx2's receive and loan/send use pre-allocated shared memory, and over
+//! `msgs::Transport` the per-loan handle comes from the pool `msgs::publisher` filled).
 
 use crate::process::{health, TopicStats};
 use crate::rt::{now_ns, sleep_until_ns, MonitorCounters, Wake};
