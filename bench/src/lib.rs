@@ -6,7 +6,7 @@
 //! 3. [`jitter`]: the RT loop's wake-up lateness against cyclictest;
 //! 4. [`ipc`]: one-way IPC latency across processes (iceoryx2 next-cycle / event / busy-poll,
 //!    Unix datagram socket, UDP loopback);
-//! 5. [`sensor_actuator`]: sensor-to-actuator latency in `quadctl run` (slot, pending);
+//! 5. [`sensor_actuator`]: sensor-to-actuator latency in `quadctl run` (from its timing.json);
 //! 6. [`load`]: the CPU + memory load under which 3 and 4 are repeated.
 //!
 //! [`stats`] and [`machine`] are shared; [`child`], [`proto`] and [`suite`] are the process

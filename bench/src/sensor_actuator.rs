@@ -2,12 +2,12 @@
 //! to the motor command leaving the controller, and to its arrival in plant-sim.
 //!
 //! The bench runs `quadctl run` for a few seconds (same priority and CPU as the other
-//! measurements) and reads its `timing.json`. The two figures are taken from
-//! `sensor_to_actuator.imu_to_command` and `sensor_to_actuator.imu_to_plant` there (summaries
-//! in ns: `count`, `p50_ns`, `p90_ns`, `p99_ns`, `p999_ns`, `max_ns`). Until `quadctl run`
-//! writes them, the slot stays `pending` and carries, clearly labelled as proxies, the
-//! related figures `timing.json` does have (the controller's input age at its wake-up, the
-//! plant's command age at its wake-up): they are *not* the requested latencies.
+//! measurements) and reads its `timing.json`: `sensor_to_actuator.imu_to_command` (recorded by
+//! rt-controller per cycle: publish − `MotorCommand::source_stamp_ns`) and
+//! `sensor_to_actuator.imu_to_plant` (recorded by plant-sim per command received: the wake-up
+//! of the plant cycle that saw it − `source_stamp_ns`). Should a run fail or an older
+//! `quadctl` lack them, the slot stays `pending` with the reason and, labelled as proxies,
+//! related figures that are *not* the requested latencies.
 
 use crate::stats::Summary;
 use serde::{Deserialize, Serialize};

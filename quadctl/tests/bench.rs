@@ -247,18 +247,18 @@ fn quick_bench_produces_every_figure() {
     check_ipc(get(&j, "ipc.idle"), "ipc.idle");
     assert!(j["loop_jitter"]["load"].is_null() && j["ipc"]["load"].is_null());
 
+    // Measurement 5 must be produced, not left pending.
     let sa = get(&j, "sensor_to_actuator");
-    match get(sa, "status").as_str() {
-        Some("pending") => assert!(!get(sa, "reason").as_str().unwrap_or("").is_empty()),
-        Some("measured") => {
-            summary(
-                get(sa, "imu_to_command"),
-                "sensor_to_actuator.imu_to_command",
-            );
-            summary(get(sa, "imu_to_plant"), "sensor_to_actuator.imu_to_plant");
-        }
-        other => panic!("sensor_to_actuator.status = {other:?}"),
-    }
+    assert_eq!(
+        get(sa, "status").as_str(),
+        Some("measured"),
+        "sensor_to_actuator: {sa}"
+    );
+    summary(
+        get(sa, "imu_to_command"),
+        "sensor_to_actuator.imu_to_command",
+    );
+    summary(get(sa, "imu_to_plant"), "sensor_to_actuator.imu_to_plant");
 
     for t in get(&j, "targets").as_array().expect("targets") {
         if !t["measured"].is_null() {

@@ -322,6 +322,12 @@ fn realtime_run_tracks_like_lockstep_and_writes_every_report() {
         assert_eq!(e["reports_missing"], 0, "{p} wrote no report");
     }
     assert!(timing["host"]["steal_s"].is_f64(), "{}", timing["host"]);
+    // Sensor-to-actuator latency, both halves, one sample per command.
+    for k in ["imu_to_command", "imu_to_plant"] {
+        let h = &timing["sensor_to_actuator"][k];
+        assert!(h["count"].as_u64().unwrap_or(0) > 100, "{k}: {h}");
+        assert!(h["p50_ns"].as_u64() <= h["max_ns"].as_u64(), "{k}: {h}");
+    }
     // Every telemetry sample is recorded or counted.
     let tel = topic(&timing, "telemetry", "quadctl");
     let r = &timing["recorder"];

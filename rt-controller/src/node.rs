@@ -111,6 +111,9 @@ pub struct ControllerNode<S: Service> {
     pub send_errors: u64,
     pub receive_errors: u64,
     pub stop_requested: bool,
+    /// Newest sensor sample's stamp → this cycle's motor command published (ns); `None` before
+    /// the first sample (sensor-to-actuator latency, first half).
+    pub last_sensor_to_command_ns: Option<u64>,
 }
 
 impl<S: Service> ControllerNode<S> {
@@ -150,6 +153,7 @@ impl<S: Service> ControllerNode<S> {
             send_errors: 0,
             receive_errors: 0,
             stop_requested: false,
+            last_sensor_to_command_ns: None,
         })
     }
 
@@ -234,14 +238,16 @@ impl<S: Service> ControllerNode<S> {
         })
     }
 
-    /// Publishes the motor command and the telemetry of a cycle. iceoryx2 0.10 allocates one
-    /// small reference count per loan (`ChunkMutSharedState`): the only allocation of the loop,
-    /// from the library, counted exactly by `rt_no_alloc.rs`.
+    /// Publishes the motor command and the telemetry of a cycle.
     pub fn publish(&mut self, out: &CycleOutput) {
         let mut cmd = out.command;
         cmd.header.publish_ns = now_ns();
         if self.motor_pub.send_copy(cmd).is_err() {
             self.send_errors += 1;
+            self.last_sensor_to_command_ns = None;
+        } else {
+            self.last_sensor_to_command_ns = (cmd.source_stamp_ns > 0)
+                .then(|| cmd.header.publish_ns.saturating_sub(cmd.source_stamp_ns));
         }
         let mut tel = out.telemetry;
         tel.header.publish_ns = now_ns();

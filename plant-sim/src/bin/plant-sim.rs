@@ -14,6 +14,7 @@ use msgs::{
 };
 use plant_sim::{Plant, Scenario};
 use rt_controller::process::{self, exit, ChildArgs, ProcessReport, StopFlag, TopicStats};
+use rt_controller::rt::monitor::HistogramSummary;
 use rt_controller::rt::now_ns;
 use serde::Serialize;
 use std::collections::BTreeMap;
@@ -66,6 +67,9 @@ struct PlantExtra {
     disarmed_cycles: u64,
     send_errors: u64,
     final_state: Vec<f64>,
+    /// Sensor sample's stamp → the command computed from it seen by the plant (the wake-up of
+    /// the plant cycle that received it), per command received (ns).
+    imu_to_plant: HistogramSummary,
 }
 
 fn main() {
@@ -184,6 +188,13 @@ fn run() -> i32 {
     let mut stop_requested = false;
     let health_every = (1_000_000_000 / step_ns).max(1);
     let mut injected_flagged = 0u64;
+    let mut imu_to_plant = match rt_controller::rt::monitor::latency_histogram() {
+        Ok(h) => h,
+        Err(e) => {
+            eprintln!("{NAME}: {e}");
+            return exit::CONFIG;
+        }
+    };
     // ---- the RT loop: no allocation, no I/O, no locks from here to its end ----
     loop {
         if stop.is_set() || stop_requested {
@@ -193,7 +204,10 @@ fn run() -> i32 {
         let (_wake, verdict) = rt_loop.run_cycle(|w| {
             let now = w.woke_ns;
             while let Ok(Some(s)) = motor_sub.receive() {
-                let _ = motor.accept_fresh(s.payload(), now, 1_000_000_000);
+                let m = s.payload();
+                if motor.accept_fresh(m, now, 1_000_000_000).is_ok() && m.source_stamp_ns > 0 {
+                    imu_to_plant.saturating_record(now.saturating_sub(m.source_stamp_ns));
+                }
             }
             let t_now = steps as f64 * step_s;
             let newest = motor.latest().copied();
@@ -303,6 +317,7 @@ fn run() -> i32 {
     x.stale_at_s = stale_at[..(x.stale_events as usize).min(stale_at.len())].to_vec();
     x.steps = steps;
     x.final_state = plant.state().as_slice().to_vec();
+    x.imu_to_plant = HistogramSummary::of(&imu_to_plant);
     let mut topics = BTreeMap::new();
     topics.insert("motor".to_string(), TopicStats::of(&motor));
     topics.insert("control".to_string(), TopicStats::of(&control));

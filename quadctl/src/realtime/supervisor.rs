@@ -494,6 +494,7 @@ fn supervise(
         }
         processes.insert(c.name.to_string(), entry);
     }
+    let sensor_to_actuator = timing::sensor_to_actuator(&processes);
     for (topic, stats) in recorder.topic_stats() {
         topics
             .entry(topic)
@@ -527,6 +528,7 @@ fn supervise(
         "fatal": fatal,
         "host": timing::steal(cpu_start, cpu_end),
         "processes": processes,
+        "sensor_to_actuator": sensor_to_actuator,
         "topics": topics,
         "recorder": recorder.stats,
         "events": recorder.events,
@@ -653,6 +655,22 @@ pub fn table(summary: &RunSummary, timing: &Value) -> String {
                 gaps,
                 p["restarts"],
                 rt
+            );
+        }
+    }
+    let sa = &timing["sensor_to_actuator"];
+    for (label, k) in [
+        ("sensor→command", "imu_to_command"),
+        ("sensor→plant", "imu_to_plant"),
+    ] {
+        let h = &sa[k];
+        if h.is_object() {
+            s += &format!(
+                "{label:<14} latency p50/p99/p99.9/max µs {}/{}/{}/{}\n",
+                us(&h["p50_ns"]),
+                us(&h["p99_ns"]),
+                us(&h["p999_ns"]),
+                us(&h["max_ns"])
             );
         }
     }

@@ -172,3 +172,27 @@ pub fn process_entry(
     });
     (entry, topics)
 }
+
+/// Sensor-to-actuator latency: newest sensor sample's stamp → motor command published by the
+/// controller, and → received by plant-sim; from the longest-running instance of each
+/// (summaries, ns).
+pub fn sensor_to_actuator(processes: &serde_json::Map<String, Value>) -> Value {
+    let pick = |p: &str, k: &str| {
+        processes
+            .get(p)
+            .and_then(|e| e["extra"].as_array())
+            .and_then(|a| {
+                a.iter()
+                    .filter(|x| x[k]["count"].as_u64().unwrap_or(0) > 0)
+                    .max_by_key(|x| x[k]["count"].as_u64().unwrap_or(0))
+            })
+            .map_or(Value::Null, |x| summary(&x[k]))
+    };
+    json!({
+        "imu_to_command": pick("rt-controller", "imu_to_command"),
+        "imu_to_plant": pick("plant-sim", "imu_to_plant"),
+        "note": "stamp of the newest sensor sample a command was computed from (the plant \
+                 state it was sampled at) to the command leaving the controller, and to the \
+                 wake-up of the plant cycle that received it",
+    })
+}

@@ -114,6 +114,13 @@ fn run() -> i32 {
         Ok(s) => s,
         Err(code) => return code,
     };
+    let mut imu_to_command = match rt_controller::rt::monitor::latency_histogram() {
+        Ok(h) => h,
+        Err(e) => {
+            eprintln!("{NAME}: {e}");
+            return exit::CONFIG;
+        }
+    };
     let health_every = (1_000_000_000 / period_ns).max(1);
     let mut prev_exec = 0u64;
     let mut injected_flagged = 0u64;
@@ -125,6 +132,9 @@ fn run() -> i32 {
         let injected_before = rt_loop.injector.injected();
         let (wake, verdict) = rt_loop.run_cycle(|w| ports.cycle(&mut task, w, prev_exec));
         prev_exec = verdict.response_ns.saturating_sub(wake.lateness_ns);
+        if let Some(l) = ports.last_sensor_to_command_ns {
+            imu_to_command.saturating_record(l);
+        }
         if rt_loop.injector.injected() > injected_before && verdict.overrun {
             injected_flagged += 1;
         }
@@ -168,6 +178,8 @@ fn run() -> i32 {
             "receive_errors": ports.receive_errors,
             "drain_overflows": ports.drain_overflows(),
             "grace_polls": ports.grace_polls,
+            // Newest sensor sample's stamp (IMU, or the sampled truth) → motor command sent.
+            "imu_to_command": rt_controller::rt::monitor::HistogramSummary::of(&imu_to_command),
         }),
     };
     if let Err(e) = process::write_json(&c.report_path(NAME, "report"), &report) {

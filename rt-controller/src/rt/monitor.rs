@@ -168,6 +168,12 @@ pub struct DeadlineMonitor {
     counters: MonitorCounters,
 }
 
+/// A pre-sized latency histogram (1 ns .. 60 s, 3 digits, pages faulted in, no auto-resize):
+/// recording into it inside an RT loop neither allocates nor faults.
+pub fn latency_histogram() -> Result<Histogram<u64>, RtError> {
+    histogram()
+}
+
 fn histogram() -> Result<Histogram<u64>, RtError> {
     let mut h =
         Histogram::<u64>::new_with_bounds(HIST_LOW_NS, HIST_HIGH_NS, HIST_SIGFIG).map_err(|e| {
