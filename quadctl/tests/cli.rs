@@ -225,3 +225,27 @@ fn closed_stdout_does_not_panic() {
     assert!(!err.contains("panicked"), "{err}");
     assert!(out.join("summary.json").exists());
 }
+
+#[test]
+fn compare_runs_refuses_missing_runs_and_bad_settling() {
+    let o = quadctl(&["compare-runs", "/nonexistent/rt", "/nonexistent/ls"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(
+        stderr(&o).contains("/nonexistent/rt/timeseries.csv"),
+        "{}",
+        stderr(&o)
+    );
+    let d = tempfile::tempdir().expect("tempdir");
+    let o = quadctl(&[
+        "compare-runs",
+        &d.path().display().to_string(),
+        &d.path().display().to_string(),
+        "--settle=-1",
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(
+        stderr(&o).contains("--settle -1: allowed 0..=60 s"),
+        "{}",
+        stderr(&o)
+    );
+}

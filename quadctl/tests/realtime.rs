@@ -239,62 +239,35 @@ fn realtime_run_tracks_like_lockstep_and_writes_every_report() {
         assert!(rt.get(k).is_some(), "summary.json lacks {k}");
     }
     // Tracking within 25 % of lockstep, compared instant by instant over the rows a host stall
-    // did not touch: during a stall of this VM (10–190 ms) the plant flies on the held
-    // command, as a real vehicle would, and the loop needs its settling time to take the
-    // deviation out again: with the paper's 4-fold pole at −2.5 rad/s an initial error decays
-    // as (1 + at + (at)²/2 + (at)³/6)·e^(−at), below 5 % after at = 7.75, i.e. 3.1 s; 3.5 s
-    // are excluded. A stall is a cycle woken more than half a period late or a skipped period.
-    let rtt = Table::load(&d.path().join("rt/timeseries.csv"));
-    let lst = Table::load(&d.path().join("ls/timeseries.csv"));
-    let settle = 3.5;
-    let mut stall_ends: Vec<f64> = Vec::new();
-    for i in 0..rtt.rows.len() {
-        let skipped = i > 0 && rtt.f(i, "t") - rtt.f(i - 1, "t") > 0.015;
-        if rtt.f(i, "lateness_us") > 5_000.0 || skipped {
-            stall_ends.push(rtt.f(i, "t"));
-        }
-    }
-    let lt: Vec<f64> = (0..lst.rows.len()).map(|i| lst.f(i, "t")).collect();
-    let mut kept = 0usize;
-    let mut sums = [[0.0f64; 2]; 4];
-    let mut maxs = [[0.0f64; 2]; 4];
-    for i in 0..rtt.rows.len() {
-        let t = rtt.f(i, "t");
-        if stall_ends.iter().any(|s| t >= *s && t < s + settle) {
-            continue;
-        }
-        let Some(j) = lt.iter().position(|x| (x - t).abs() < 1e-6) else {
-            continue;
-        };
-        kept += 1;
-        for (k, ch) in ["x", "y", "z", "psi"].iter().enumerate() {
-            for (m, tab, row) in [(0, &rtt, i), (1, &lst, j)] {
-                let e = tab.f(row, &format!("adrc_e_{ch}"));
-                sums[k][m] += e * e;
-                maxs[k][m] = maxs[k][m].max(e.abs());
-            }
-        }
-    }
-    assert!(
-        kept >= 200,
-        "only {kept} rows outside stall windows {stall_ends:?}"
-    );
+    // did not touch (`realtime::versus`: during a stall the plant flies on the held command, as
+    // a real vehicle would, and the loop needs its settling time to recover).
+    let v = quadctl::realtime::versus::compare(
+        &d.path().join("rt"),
+        &d.path().join("ls"),
+        "adrc",
+        quadctl::realtime::versus::DEFAULT_SETTLE_S,
+    )
+    .expect("compare");
+    let rows = v.outside_stalls.rows;
+    assert!(rows >= 200, "only {rows} rows outside stall windows: {v:?}");
     // A physical floor (1 cm, 0.01 rad) for channels whose lockstep error is near zero.
-    for (k, ch) in ["x", "y", "z", "psi"].iter().enumerate() {
-        let (a, b) = (
-            (sums[k][0] / kept as f64).sqrt(),
-            (sums[k][1] / kept as f64).sqrt(),
-        );
-        let floor = 0.01;
+    let floor = 0.01;
+    for (k, ch) in quadctl::realtime::versus::CHANNELS.iter().enumerate() {
+        let c = v.outside_stalls.channels[k];
         assert!(
-            (a - b).abs() <= 0.25 * b + floor,
-            "{ch}: real-time rms {a} vs lockstep {b} over {kept} rows (stalls {stall_ends:?})\n{}",
+            (c.rt_rms - c.lockstep_rms).abs() <= 0.25 * c.lockstep_rms + floor,
+            "{ch}: real-time rms {} vs lockstep {}\n{}\n{}",
+            c.rt_rms,
+            c.lockstep_rms,
+            v.table(),
             text(&o)
         );
-        let (a, b) = (maxs[k][0], maxs[k][1]);
         assert!(
-            a <= 1.25 * b + 4.0 * floor,
-            "{ch}: real-time max {a} vs lockstep {b} (stalls {stall_ends:?})"
+            c.rt_max <= 1.25 * c.lockstep_max + 4.0 * floor,
+            "{ch}: real-time max {} vs lockstep {}\n{}",
+            c.rt_max,
+            c.lockstep_max,
+            v.table()
         );
     }
     assert_eq!(rt["adrc"]["diverged"], false);
@@ -340,6 +313,7 @@ fn realtime_run_tracks_like_lockstep_and_writes_every_report() {
         ),
         "{tel} {r}"
     );
+    let rtt = Table::load(&d.path().join("rt/timeseries.csv"));
     assert_eq!(
         rtt.rows.len() as u64,
         r["telemetry_rows"].as_u64().unwrap_or(0)

@@ -2,6 +2,7 @@
 
 pub mod bench;
 pub mod compare;
+pub mod compare_runs;
 pub mod doctor;
 pub mod eso_table;
 pub mod noise_sweep;

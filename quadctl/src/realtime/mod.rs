@@ -11,6 +11,7 @@ pub mod recorder;
 pub mod setup;
 pub mod supervisor;
 pub mod timing;
+pub mod versus;
 
 pub use supervisor::{run, RunOutcome};
 

@@ -1,0 +1,36 @@
+//! `quadctl compare-runs`: a real-time run against the lockstep run of the same scenario,
+//! over every row and outside host-stall windows (see `realtime::versus`).
+
+use super::say;
+use anyhow::Result;
+use clap::Args;
+use quadctl::realtime::versus;
+use std::path::PathBuf;
+
+/// Compare a `quadctl run` directory with a `quadctl sim` directory (tracking errors).
+#[derive(Args)]
+pub struct CompareRunsArgs {
+    /// Output directory of `quadctl run`.
+    pub realtime: PathBuf,
+    /// Output directory of `quadctl sim` (same scenario, sensor profile and seed).
+    pub lockstep: PathBuf,
+    /// Control law column prefix.
+    #[arg(long, default_value = "adrc")]
+    pub controller: String,
+    /// Seconds after a stall set apart as its settling time.
+    #[arg(long, default_value_t = versus::DEFAULT_SETTLE_S)]
+    pub settle: f64,
+    /// Print JSON instead of the table.
+    #[arg(long)]
+    pub json: bool,
+}
+
+pub fn run(a: CompareRunsArgs) -> Result<()> {
+    let v = versus::compare(&a.realtime, &a.lockstep, &a.controller, a.settle)?;
+    if a.json {
+        say(&format!("{}\n", serde_json::to_string_pretty(&v)?));
+    } else {
+        say(&v.table());
+    }
+    Ok(())
+}
