@@ -85,8 +85,7 @@ impl Csv {
 
 fn rowset(pairs: &[(usize, usize)], rt: &[Vec<usize>; 2], a: &Csv, b: &Csv) -> RowSet {
     let mut channels = Vec::new();
-    for k in 0..CHANNELS.len() {
-        let (ca, cb) = (rt[0][k], rt[1][k]);
+    for (&ca, &cb) in rt[0].iter().zip(rt[1].iter()) {
         let (mut sa, mut sb, mut ma, mut mb) = (0.0, 0.0, 0.0f64, 0.0f64);
         for &(i, j) in pairs {
             let (ea, eb) = (a.rows[i][ca], b.rows[j][cb]);
