@@ -45,16 +45,8 @@ pub struct InitialConfig {
     pub yaw: f64,
 }
 
-/// A raw set-point change at `t`; components left out keep their previous value.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct SetpointChange {
-    pub t: f64,
-    pub x: Option<f64>,
-    pub y: Option<f64>,
-    pub z: Option<f64>,
-    pub psi: Option<f64>,
-}
+/// A raw set-point change (one definition, shared with the controller process).
+pub use rt_controller::setpoint::SetpointChange;
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -327,19 +319,12 @@ impl Scenario {
     /// Raw set-point at time t: the initial one with every change up to t applied (within
     /// the mission period when the mission repeats).
     pub fn setpoint_at(&self, t: f64) -> Vector4<f64> {
-        let t = match self.mission_period_s {
-            Some(p) if p > 0.0 => t.rem_euclid(p),
-            _ => t,
-        };
-        let mut sp = self.initial_setpoint();
-        for s in self.setpoints.iter().take_while(|s| s.t <= t) {
-            for (k, v) in [s.x, s.y, s.z, s.psi].into_iter().enumerate() {
-                if let Some(v) = v {
-                    sp[k] = v;
-                }
-            }
-        }
-        sp
+        rt_controller::setpoint::setpoint_at(
+            self.initial_setpoint(),
+            &self.setpoints,
+            self.mission_period_s,
+            t,
+        )
     }
 }
 

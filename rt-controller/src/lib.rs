@@ -21,6 +21,7 @@ pub mod poles;
 pub mod process;
 pub mod reference;
 pub mod rt;
+pub mod setpoint;
 pub mod task;
 
 pub use adrc::AdrcController;

@@ -25,6 +25,10 @@ const GPS_CAP: usize = 16;
 const MEAS_CAP: usize = 64;
 /// A stamp older than this is refused outright (the failsafe reacts to the age long before).
 pub const MAX_INPUT_AGE_NS: u64 = 1_000_000_000;
+/// Default offset of the controller's cycle boundaries after the plant's (µs): the sensors have
+/// published the boundary's samples by then. The lockstep runner's task-driven mode schedules
+/// its cycles with the same offset.
+pub const DEFAULT_PHASE_US: u64 = 600;
 /// Default wait for a late sample after the scheduled start, and the poll step of that wait.
 pub const DEFAULT_GRACE_NS: u64 = 2_500_000;
 const GRACE_POLL_NS: u64 = 200_000;

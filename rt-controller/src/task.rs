@@ -14,9 +14,10 @@
 use crate::config::{ConfigError, ControllerConfig};
 use crate::controller::{ControlInput, ControlOutput, Controller, ControllerKind, Measurement};
 use crate::estimator::config::GpsNoise;
-use crate::estimator::{Estimator, EstimatorConfig, GpsReading, ImuReading};
+use crate::estimator::{Estimator, EstimatorConfig, GpsReading, ImuReading, RejectCounts};
 use crate::failsafe::{Failsafe, FailsafeConfig, FailsafePhase, FailsafeSensing};
 use crate::model::VehicleParams;
+pub use crate::setpoint::SetpointChange;
 use crate::{AdrcController, FlController};
 use msgs::{
     ControllerMode, ControllerTelemetry, FailsafeReason, GpsSample, Header, ImuSample,
@@ -33,17 +34,6 @@ pub enum MeasurementSource {
     Truth,
     /// The estimator on emulated IMU + GPS.
     Estimator,
-}
-
-/// A raw set-point change at `t` (as in the scenario file); omitted components keep their value.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct SetpointStep {
-    pub t: f64,
-    pub x: Option<f64>,
-    pub y: Option<f64>,
-    pub z: Option<f64>,
-    pub psi: Option<f64>,
 }
 
 /// The GPS receiver's data-sheet noise (the estimator's assumption where its config is silent).
@@ -88,9 +78,13 @@ pub struct ControllerTaskConfig {
     pub gps_latency_s: f64,
     pub gps_period_s: f64,
     pub mag_field_ned: [f64; 3],
+    /// Measurement ranges (±) of the gyro (rad/s) and accelerometer (m/s²): a sample at them
+    /// was clipped and the estimator's gate rejects it as saturated. None: the gate's default.
+    #[serde(default)]
+    pub imu_ranges: Option<[f64; 2]>,
     pub initial_position: [f64; 3],
     pub initial_yaw: f64,
-    pub setpoints: Vec<SetpointStep>,
+    pub setpoints: Vec<SetpointChange>,
     /// The set-points repeat with this period (s) when given (a looped mission).
     #[serde(default)]
     pub mission_period_s: Option<f64>,
@@ -153,6 +147,10 @@ impl ControllerTaskConfig {
             ));
         }
         pos("gps_period_s", self.gps_period_s, 10.0)?;
+        if let Some([gyro, accel]) = self.imu_ranges {
+            pos("imu_ranges[0]", gyro, 1e3)?;
+            pos("imu_ranges[1]", accel, 1e4)?;
+        }
         if !(self.gps_latency_s.is_finite() && (0.0..=1.0).contains(&self.gps_latency_s)) {
             return Err(ConfigError::new(
                 "gps_latency_s",
@@ -175,20 +173,13 @@ impl ControllerTaskConfig {
     /// Raw set-point at scenario time `t` (the scenario's rule: every change up to `t` applied,
     /// within the mission period when the mission repeats).
     pub fn setpoint_at(&self, t: f64) -> Vector4<f64> {
-        let t = match self.mission_period_s {
-            Some(p) if p > 0.0 => t.rem_euclid(p),
-            _ => t,
-        };
         let p = self.initial_position;
-        let mut sp = Vector4::new(p[0], p[1], p[2], self.initial_yaw);
-        for s in self.setpoints.iter().take_while(|s| s.t <= t) {
-            for (k, v) in [s.x, s.y, s.z, s.psi].into_iter().enumerate() {
-                if let Some(v) = v {
-                    sp[k] = v;
-                }
-            }
-        }
-        sp
+        crate::setpoint::setpoint_at(
+            Vector4::new(p[0], p[1], p[2], self.initial_yaw),
+            &self.setpoints,
+            self.mission_period_s,
+            t,
+        )
     }
 }
 
@@ -266,6 +257,8 @@ pub struct ControllerTask {
     newest_input_ns: Option<u64>,
     newest_imu: Option<ImuSample>,
     newest_gps: Option<GpsSample>,
+    /// The newest fix the estimator accepted (a frozen, garbage or wrong one is not).
+    newest_good_gps: Option<GpsSample>,
     newest_measured: Option<StateMeasurement>,
     last_good: Option<Measurement>,
     reason: FailsafeReason,
@@ -281,6 +274,8 @@ pub struct ControllerTask {
     last_step: Option<u64>,
     cycles_without_input: u64,
     seq: u64,
+    /// Gate rejections (IMU, GPS) of estimators a re-initialization replaced.
+    rejected_before_reinit: (RejectCounts, RejectCounts),
     pub counters: TaskCounters,
 }
 
@@ -333,6 +328,7 @@ impl ControllerTask {
             newest_input_ns: None,
             newest_imu: None,
             newest_gps: None,
+            newest_good_gps: None,
             newest_measured: None,
             last_good: None,
             reason: FailsafeReason::None,
@@ -346,6 +342,7 @@ impl ControllerTask {
             last_step: None,
             cycles_without_input: 0,
             seq: 0,
+            rejected_before_reinit: Default::default(),
             counters: TaskCounters::default(),
             cfg,
         })
@@ -362,7 +359,7 @@ impl ControllerTask {
             position_std_v: cfg.gps_noise.position_std_v,
             velocity_std: cfg.gps_noise.velocity_std,
         };
-        Estimator::new(
+        let mut e = Estimator::new(
             &cfg.estimator,
             &sheet,
             cfg.vehicle.g,
@@ -370,7 +367,30 @@ impl ControllerTask {
             position,
             yaw,
             t0,
-        )
+        )?;
+        if let Some([gyro, accel]) = cfg.imu_ranges {
+            e.set_imu_ranges(gyro, accel);
+        }
+        Ok(e)
+    }
+
+    /// IMU samples the estimator's gate rejected, by class, over the whole run (including
+    /// estimators replaced by a re-initialization).
+    pub fn imu_rejected(&self) -> RejectCounts {
+        let mut c = self.rejected_before_reinit.0;
+        if let Some(e) = &self.estimator {
+            c.add(&e.gate().imu_rejected);
+        }
+        c
+    }
+
+    /// GPS samples the estimator's gate rejected, by class, over the whole run.
+    pub fn gps_rejected(&self) -> RejectCounts {
+        let mut c = self.rejected_before_reinit.1;
+        if let Some(e) = &self.estimator {
+            c.add(&e.gate().gps_rejected);
+        }
+        c
     }
 
     pub fn config(&self) -> &ControllerTaskConfig {
@@ -454,6 +474,7 @@ impl ControllerTask {
         let now = stamp + self.cfg.gps_latency_s;
         if let Some(e) = self.estimator.as_mut() {
             if e.on_gps(&reading, now) {
+                self.newest_good_gps = Some(*g);
                 self.counters.gps_used += 1;
             } else {
                 self.counters.gps_refused += 1;
@@ -462,26 +483,45 @@ impl ControllerTask {
     }
 
     fn feed_imu(&mut self, s: &ImuSample) {
+        let reading = self.imu_reading(s);
+        // Only a sample the estimator's gate accepts is data: a non-finite, frozen (stuck) or
+        // saturated one is refused here and does not count as fresh input, so a faulty IMU
+        // goes stale and the failsafe takes over within `stale_periods`.
+        if let Some(e) = self.estimator.as_mut() {
+            if !e.imu_acceptable(&reading) {
+                e.screen_imu(&reading);
+                self.counters.imu_refused += 1;
+                return;
+            }
+        }
+        let mut bridged = false;
         if let Some(prev) = self.newest_imu {
+            // The gap since the newest valid sample.
             let gap = s.header.stamp_ns.saturating_sub(prev.header.stamp_ns);
             // Stalls do not open gaps (the plant publishes every state, late samples are
-            // caught up): a gap of more than the stale limit is lost data (sensors died).
-            if gap > self.stale_ns && gap as f64 * 1e-9 <= self.cfg.reinit_after_s {
+            // caught up): a gap of more than the stale limit is lost data (sensors died or
+            // delivered garbage).
+            if gap > self.stale_ns
+                && gap as f64 * 1e-9 <= self.cfg.reinit_after_s
+                && !self.needs_reinit
+            {
                 // A short outage: carry the estimator across it on the new sample held back
                 // over the missing instants (its covariance grows as it should), so the next
-                // fixes pass the innovation gate.
+                // fixes pass the innovation gate. The held copies repeat the sample on
+                // purpose: the gate's frozen rule does not apply to them.
                 let mut t = prev.header.stamp_ns + self.period_ns;
-                while t + self.period_ns / 2 < s.header.stamp_ns && !self.needs_reinit {
+                while t + self.period_ns / 2 < s.header.stamp_ns {
                     let mut held = *s;
                     held.header.stamp_ns = t;
-                    let reading = self.imu_reading(&held);
+                    let r = self.imu_reading(&held);
                     if let Some(e) = self.estimator.as_mut() {
-                        e.on_imu(&reading);
+                        e.on_imu_held(&r);
                     }
                     self.counters.imu_held += 1;
                     t += self.period_ns;
                 }
-            } else if gap > self.stale_ns && self.estimator.is_some() {
+                bridged = true;
+            } else if gap > self.stale_ns && self.estimator.is_some() && !self.needs_reinit {
                 self.resume_ns = s.header.stamp_ns;
                 // Integrating across the gap would put the estimate far off and let the
                 // innovation gate refuse every later fix: start over from the next fix.
@@ -490,14 +530,20 @@ impl ControllerTask {
         }
         self.newest_imu = Some(*s);
         self.bump_newest(s.header.stamp_ns);
-        if self.needs_reinit {
-            return;
-        }
-        let reading = self.imu_reading(s);
         if let Some(e) = self.estimator.as_mut() {
-            if e.on_imu(&reading) {
-                self.counters.imu_used += 1;
+            let used = if self.needs_reinit {
+                // Not integrated (the estimator starts over); the gate still follows the
+                // samples so a stuck sensor is recognised across the re-initialization.
+                e.screen_imu(&reading);
+                false
+            } else if bridged {
+                e.on_imu_held(&reading)
             } else {
+                e.on_imu(&reading)
+            };
+            if used {
+                self.counters.imu_used += 1;
+            } else if !self.needs_reinit {
                 self.counters.imu_refused += 1;
             }
         }
@@ -531,7 +577,10 @@ impl ControllerTask {
         if let Ok(mut e) = Self::build_estimator(&self.cfg, &Vector3::from(gps.pos_ned), yaw, t0) {
             let reading = self.imu_reading(&imu);
             e.on_imu(&reading);
-            self.estimator = Some(e);
+            if let Some(old) = self.estimator.replace(e) {
+                self.rejected_before_reinit.0.add(&old.gate().imu_rejected);
+                self.rejected_before_reinit.1.add(&old.gate().gps_rejected);
+            }
             self.needs_reinit = false;
             self.counters.estimator_reinits += 1;
         }
@@ -694,6 +743,9 @@ impl ControllerTask {
         let fresh_gps = self.newest_gps.is_some_and(|g| {
             now.saturating_sub(g.header.stamp_ns) as f64 * 1e-9 <= self.cfg.estimator.gps_timeout_s
         });
+        let fresh_good_gps = self.newest_good_gps.is_some_and(|g| {
+            now.saturating_sub(g.header.stamp_ns) as f64 * 1e-9 <= self.cfg.estimator.gps_timeout_s
+        });
         if self.needs_reinit && fresh {
             self.try_reinit(fresh_gps);
         }
@@ -793,10 +845,15 @@ impl ControllerTask {
                 } else {
                     None
                 },
+                // A raw fix only if the estimator accepted it (a stuck receiver repeats a
+                // fix that looks fresh); with the IMU fresh, the estimator's dead-reckoned
+                // vertical state is good for the seconds a descent takes.
                 vertical: if fresh && position_valid {
                     measurement.map(|m| (m.position[2], m.velocity[2]))
-                } else if fresh_gps {
-                    self.newest_gps.map(|g| (g.pos_ned[2], g.vel_ned[2]))
+                } else if fresh_good_gps {
+                    self.newest_good_gps.map(|g| (g.pos_ned[2], g.vel_ned[2]))
+                } else if fresh {
+                    measurement.map(|m| (m.position[2], m.velocity[2]))
                 } else {
                     None
                 },
@@ -941,9 +998,10 @@ pub(crate) mod tests {
             gps_latency_s: 0.0,
             gps_period_s: 0.1,
             mag_field_ned: [0.5, 0.0, 0.866],
+            imu_ranges: None,
             initial_position: [0.0, 0.0, -1.0],
             initial_yaw: 0.0,
-            setpoints: vec![SetpointStep {
+            setpoints: vec![SetpointChange {
                 t: 2.0,
                 x: None,
                 y: None,
@@ -988,6 +1046,23 @@ pub(crate) mod tests {
         let c = config(MeasurementSource::Truth);
         assert_eq!(c.setpoint_at(0.0), Vector4::new(0.0, 0.0, -1.0, 0.0));
         assert_eq!(c.setpoint_at(2.0), Vector4::new(0.0, 0.0, -3.0, 0.0));
+        // A looped mission (soak): the set-points start over every period.
+        let mut looped = c.clone();
+        looped.mission_period_s = Some(10.0);
+        for k in 0..4 {
+            let base = 10.0 * k as f64;
+            assert_eq!(
+                looped.setpoint_at(base + 1.0),
+                Vector4::new(0.0, 0.0, -1.0, 0.0),
+                "loop {k}"
+            );
+            assert_eq!(
+                looped.setpoint_at(base + 2.5),
+                Vector4::new(0.0, 0.0, -3.0, 0.0),
+                "loop {k}"
+            );
+        }
+        assert_eq!(c.setpoint_at(12.0), Vector4::new(0.0, 0.0, -3.0, 0.0));
         let mut bad = c.clone();
         bad.controller_kind = "pid".into();
         assert_eq!(bad.validate().expect_err("pid").field, "controller_kind");
@@ -1065,9 +1140,11 @@ pub(crate) mod tests {
             ControllerTask::new(config(MeasurementSource::Estimator), 1, T0, false).expect("task");
         let mut entered = None;
         for k in 0..100u64 {
+            // Real samples never repeat bit for bit (the gate rejects a repeat as frozen).
+            let w = (k as f64 * 0.37).sin() * 1e-3;
             let imu = [ImuSample {
                 header: Header::new(1, k, T0 + k * P, T0 + k * P + 300_000),
-                accel: [0.0, 0.0, -9.81],
+                accel: [w, -w, -9.81 + w],
                 mag: [0.5, 0.0, 0.866],
                 ..ImuSample::default()
             }];

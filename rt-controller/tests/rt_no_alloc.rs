@@ -191,6 +191,7 @@ fn controller_node_cycle_allocates_nothing_but_iceoryx2s_loan() {
         gps_latency_s: 0.0,
         gps_period_s: 0.1,
         mag_field_ned: [0.5, 0.0, 0.866],
+        imu_ranges: None,
         initial_position: [0.0, 0.0, -1.0],
         initial_yaw: 0.0,
         setpoints: Vec::new(),

@@ -28,7 +28,7 @@ struct Args {
     #[arg(long)]
     config: PathBuf,
     /// Offset of the cycle boundaries after the plant's (µs): the sensors have published by then.
-    #[arg(long, default_value_t = 600)]
+    #[arg(long, default_value_t = rt_controller::node::DEFAULT_PHASE_US)]
     phase_us: u64,
     /// A cycle whose sample is late waits for it up to this long after its start (µs).
     #[arg(long, default_value_t = 2500)]

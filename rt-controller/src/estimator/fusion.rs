@@ -98,11 +98,37 @@ impl Estimator {
         self.gate.limits.accel_range = accel;
     }
 
+    /// Whether the gate would accept this IMU sample now (changes and counts nothing).
+    pub fn imu_acceptable(&self, s: &ImuReading) -> bool {
+        self.gate.clone().accept_imu(s)
+    }
+
+    /// Runs the gate on an IMU sample without integrating it (counts a rejection, advances
+    /// the gate's stamp and frozen-value memory): a sample the estimator may not use now.
+    pub fn screen_imu(&mut self, s: &ImuReading) -> bool {
+        self.gate.accept_imu(s)
+    }
+
     /// Feeds one IMU sample; false when it was rejected (and counted).
     pub fn on_imu(&mut self, s: &ImuReading) -> bool {
         if !self.gate.accept_imu(s) {
             return false;
         }
+        self.integrate(s);
+        true
+    }
+
+    /// Feeds a sample held over a missing instant (bridging a short outage): the frozen rule
+    /// does not apply to the deliberate copies; every other check does.
+    pub fn on_imu_held(&mut self, s: &ImuReading) -> bool {
+        if !self.gate.accept_imu_held(s) {
+            return false;
+        }
+        self.integrate(s);
+        true
+    }
+
+    fn integrate(&mut self, s: &ImuReading) {
         let dt = match self.last_imu {
             Some(prev) => s.stamp - prev.stamp,
             None => (s.stamp - self.observer.time()).max(0.0),
@@ -125,7 +151,6 @@ impl Estimator {
         let r = self.attitude.quaternion().to_rotation_matrix();
         let a_ned = r * s.accel + Vector3::new(0.0, 0.0, self.gravity);
         self.observer.propagate(s.stamp, &a_ned);
-        true
     }
 
     /// Offers one GPS sample at time `now`; false when rejected (and counted).

@@ -21,7 +21,25 @@ pub struct RejectCounts {
     pub saturated: u64,
 }
 
+/// Consecutive bit-identical IMU samples after which the repeat is rejected as frozen: the
+/// first repeat of the previous sample is already rejected (real noise never repeats).
+pub const FROZEN_AFTER_REPEATS: u32 = 1;
+/// IMU samples at the range limit before they are rejected as saturated: the first one.
+pub const SATURATED_AFTER_SAMPLES: u32 = 1;
+
 impl RejectCounts {
+    /// Adds another set of counts (e.g. of an estimator that was replaced).
+    pub fn add(&mut self, o: &RejectCounts) {
+        self.non_finite += o.non_finite;
+        self.out_of_range += o.out_of_range;
+        self.non_monotonic += o.non_monotonic;
+        self.duplicate += o.duplicate;
+        self.stale += o.stale;
+        self.innovation += o.innovation;
+        self.frozen += o.frozen;
+        self.saturated += o.saturated;
+    }
+
     pub fn total(&self) -> u64 {
         self.non_finite
             + self.out_of_range
@@ -97,6 +115,16 @@ fn stamp_order(last: Option<f64>, stamp: f64, counts: &mut RejectCounts) -> bool
 
 impl SampleGate {
     pub fn accept_imu(&mut self, s: &ImuReading) -> bool {
+        self.check_imu(s, true)
+    }
+
+    /// A sample deliberately held over missing instants (bridging an outage): every check but
+    /// the frozen rule, since the held copies repeat the sample on purpose.
+    pub fn accept_imu_held(&mut self, s: &ImuReading) -> bool {
+        self.check_imu(s, false)
+    }
+
+    fn check_imu(&mut self, s: &ImuReading, frozen_rule: bool) -> bool {
         let c = &mut self.imu_rejected;
         if !(s.stamp.is_finite() && finite3(&s.gyro) && finite3(&s.accel) && finite3(&s.mag)) {
             c.non_finite += 1;
@@ -117,7 +145,7 @@ impl SampleGate {
         }
         self.last_imu = Some(s.stamp);
         let values = (s.gyro, s.accel);
-        if self.last_imu_values.replace(values) == Some(values) {
+        if self.last_imu_values.replace(values) == Some(values) && frozen_rule {
             c.frozen += 1;
             return false;
         }
