@@ -2,7 +2,24 @@
 //! own step with the controller's rotor forces held between control samples. With a sensor
 //! profile other than `truth`, the controller reads only the estimator's output, which reads
 //! only the emulated IMU and GPS.
+//!
+//! Two ways to run the controller ([`LockstepMode`]):
+//! - **direct** (`quadctl sim`, plots, sweeps): the estimator and the control law composed
+//!   here, no failsafe;
+//! - **task** (`quadctl soak --lockstep`): the controller process's own cycle,
+//!   [`ControllerTask`], configured exactly as `quadctl run` configures the process
+//!   ([`controller_task_config`]), fed the `msgs` messages the plant-sim and sensors processes
+//!   would publish, stamped on a simulated CLOCK_MONOTONIC timeline (plant state k at
+//!   `start + k·step`, GPS at its time of validity, cycles at the process's phase after the
+//!   boundary) and validated by the same inboxes; the plant applies the task's motor command,
+//!   including `Disarmed` (rotors off). Input freshness, the failsafe (hold, controlled
+//!   descent, motors off), recovery and estimator re-initialization are therefore real.
 
+use crate::realtime::setup::controller_task_config;
+use msgs::{
+    GpsSample, Header, ImuSample, Inbox, MotorCommand, MotorMode, StateMeasurement, GPS_POS_VALID,
+    GPS_VEL_VALID,
+};
 use nalgebra::{Vector3, Vector4};
 use plant_sim::dynamics;
 use plant_sim::{Plant, Scenario};
@@ -11,10 +28,28 @@ use rt_controller::controller::{wrap_angle, ControllerKind};
 use rt_controller::estimator::GpsReading;
 use rt_controller::estimator::{Estimator, EstimatorHealth};
 use rt_controller::model::{self, FlState};
+use rt_controller::node::{DEFAULT_PHASE_US, MAX_INPUT_AGE_NS};
+use rt_controller::task::{ControllerTask, CycleInput, CycleOutput};
 use rt_controller::{AdrcController, ControlInput, Controller, FlController, Measurement};
 use sensors::faults::SensorFaultInjector;
 use sensors::{GpsEmulator, ImuEmulator, SensorProfile, TrueKinematics, TruthSampler};
 use std::time::Instant;
+
+/// How the lockstep runner drives the controller (see the module documentation).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum LockstepMode {
+    /// Estimator and control law composed directly (no failsafe).
+    #[default]
+    Direct,
+    /// The controller process's [`ControllerTask`] in simulated time.
+    Task,
+}
+
+/// Simulated CLOCK_MONOTONIC instant of scenario time 0 (any non-zero value: an unstamped
+/// message is refused).
+pub const SIM_START_NS: u64 = 1_000_000_000;
+/// Run id of the simulated messages.
+const SIM_RUN_ID: u64 = 1;
 
 /// One control sample of a run.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -147,6 +182,63 @@ enum Source {
         estimator: Box<Estimator>,
         imu_steps: usize,
     },
+    /// The controller process's task, fed messages.
+    Task(Box<TaskDrive>),
+}
+
+/// What the emulated sensors process publishes in task mode.
+#[allow(clippy::large_enum_variant)]
+enum TaskSensors {
+    Truth(TruthSampler),
+    Emulated {
+        imu: ImuEmulator,
+        gps: GpsEmulator,
+        imu_steps: usize,
+    },
+}
+
+/// The controller process in simulated time: its task, its inboxes (validation and staleness
+/// as in `rt_controller::node`), the messages published since its last cycle, and the plant
+/// process's view of the motor command.
+struct TaskDrive {
+    task: ControllerTask,
+    sensors: TaskSensors,
+    step_ns: u64,
+    period_ns: u64,
+    phase_ns: u64,
+    imu_in: Inbox<ImuSample>,
+    gps_in: Inbox<GpsSample>,
+    meas_in: Inbox<StateMeasurement>,
+    /// The plant's inbox for motor commands.
+    motor_in: Inbox<MotorCommand>,
+    imu_q: Vec<ImuSample>,
+    gps_q: Vec<GpsSample>,
+    meas_q: Vec<StateMeasurement>,
+    imu_buf: Vec<ImuSample>,
+    gps_buf: Vec<GpsSample>,
+    meas_buf: Vec<StateMeasurement>,
+    seq: [u64; 3],
+    last: Option<CycleOutput>,
+}
+
+impl TaskDrive {
+    fn stamp_ns(&self, j: usize) -> u64 {
+        SIM_START_NS + j as u64 * self.step_ns
+    }
+}
+
+/// Counters of a task-driven run: what the inboxes refused and what the task did.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TaskStats {
+    pub counters: rt_controller::task::TaskCounters,
+    /// IMU / GPS samples the estimator's gate rejected, by class.
+    pub imu_gate: rt_controller::estimator::RejectCounts,
+    pub gps_gate: rt_controller::estimator::RejectCounts,
+    /// IMU / GPS messages the controller's inboxes refused (invalid content or stale stamp).
+    pub imu_inbox_rejected: u64,
+    pub gps_inbox_rejected: u64,
+    /// Motor commands the plant refused.
+    pub motor_rejected: u64,
 }
 
 fn steps_of(period: f64, step: f64, field: &str) -> Result<usize, ConfigError> {
@@ -176,6 +268,11 @@ pub struct Lockstep {
     /// GPS samples a `delayed` fault holds back: (delivery time, reading).
     late_gps: std::collections::VecDeque<(f64, GpsReading, [f64; 3])>,
     ctrl_steps: usize,
+    /// Plant step (ns) of the simulated timeline.
+    step_ns: u64,
+    /// The controller process's staleness limit (control periods), for the direct
+    /// composition's failsafe trigger.
+    stale_periods: f64,
     n_plant: usize,
     j: usize,
     forces: [f64; 4],
@@ -186,7 +283,16 @@ pub struct Lockstep {
 }
 
 impl Lockstep {
+    /// The direct composition (no failsafe).
     pub fn new(scenario: &Scenario, kind: ControllerKind) -> Result<Self, ConfigError> {
+        Self::with_mode(scenario, kind, LockstepMode::Direct)
+    }
+
+    pub fn with_mode(
+        scenario: &Scenario,
+        kind: ControllerKind,
+        mode: LockstepMode,
+    ) -> Result<Self, ConfigError> {
         let design = scenario.design()?;
         let ctrl = build_controller(scenario, kind)?;
         let params = scenario.vehicle;
@@ -194,11 +300,45 @@ impl Lockstep {
         let step = scenario.plant.step_s;
         let plant = Plant::new(params, schedule.clone(), scenario.initial_state(), step);
         let ctrl_steps = steps_of(design.period, step, "controller.rate_hz")?;
-        let source = match scenario.sensors.profile {
-            SensorProfile::Truth => {
+        let source = match (mode, scenario.sensors.profile) {
+            (LockstepMode::Task, profile) => {
+                let cfg = controller_task_config(scenario, kind);
+                let task = ControllerTask::new(cfg, SIM_RUN_ID, SIM_START_NS, false)?;
+                let sensors = if profile == SensorProfile::Truth {
+                    TaskSensors::Truth(TruthSampler::new(&scenario.measurement, scenario.seed))
+                } else {
+                    let imu_cfg = scenario.sensors.imu_config();
+                    TaskSensors::Emulated {
+                        imu_steps: steps_of(1.0 / imu_cfg.rate_hz, step, "sensors.imu.rate_hz")?,
+                        imu: ImuEmulator::new(imu_cfg, params.g, scenario.seed),
+                        gps: GpsEmulator::new(scenario.sensors.gps_config(), scenario.seed),
+                    }
+                };
+                let step_ns = (step * 1e9).round() as u64;
+                Source::Task(Box::new(TaskDrive {
+                    period_ns: task.period_ns(),
+                    task,
+                    sensors,
+                    step_ns,
+                    phase_ns: DEFAULT_PHASE_US * 1_000,
+                    imu_in: Inbox::new(SIM_RUN_ID),
+                    gps_in: Inbox::new(SIM_RUN_ID),
+                    meas_in: Inbox::new(SIM_RUN_ID),
+                    motor_in: Inbox::new(SIM_RUN_ID),
+                    imu_q: Vec::with_capacity(16),
+                    gps_q: Vec::with_capacity(16),
+                    meas_q: Vec::with_capacity(16),
+                    imu_buf: Vec::with_capacity(16),
+                    gps_buf: Vec::with_capacity(16),
+                    meas_buf: Vec::with_capacity(16),
+                    seq: [0; 3],
+                    last: None,
+                }))
+            }
+            (LockstepMode::Direct, SensorProfile::Truth) => {
                 Source::Truth(TruthSampler::new(&scenario.measurement, scenario.seed))
             }
-            _ => {
+            (LockstepMode::Direct, _) => {
                 let imu_cfg = scenario.sensors.imu_config();
                 let imu_steps = steps_of(1.0 / imu_cfg.rate_hz, step, "sensors.imu.rate_hz")?;
                 let mag = Vector3::from_column_slice(&imu_cfg.mag_field_ned);
@@ -236,6 +376,8 @@ impl Lockstep {
             faults: SensorFaultInjector::new(&schedule_faults, scenario.seed),
             late_gps: Default::default(),
             ctrl_steps,
+            step_ns: (step * 1e9).round() as u64,
+            stale_periods: controller_task_config(scenario, kind).stale_periods,
             n_plant: n_ctrl * ctrl_steps,
             j: 0,
             forces: [params.hover_thrust() / 4.0; 4],
@@ -250,17 +392,67 @@ impl Lockstep {
         self.kind
     }
 
+    /// Scenario time (s) of plant step `j` on the simulated CLOCK_MONOTONIC timeline: the
+    /// integer nanosecond stamp of the step, in seconds, exactly as the controller task reads
+    /// a stamp. Both modes use it, so they see bit-identical sample times.
+    fn time_of(&self, j: usize) -> f64 {
+        (j as u64 * self.step_ns) as f64 * 1e-9
+    }
+
     pub fn ground_contacts(&self) -> u64 {
         self.plant.ground_contacts
     }
 
     /// Estimator health now (None on truth).
     pub fn health(&self) -> Option<EstimatorHealth> {
+        let t = self.j as f64 * self.plant.step_s();
         match &self.source {
             Source::Truth(_) => None,
-            Source::Sensors { estimator, .. } => {
-                Some(estimator.output(self.j as f64 * self.plant.step_s()).health)
-            }
+            Source::Sensors { estimator, .. } => Some(estimator.output(t).health),
+            Source::Task(d) => d.task.estimator().map(|e| e.output(t).health),
+        }
+    }
+
+    pub fn mode(&self) -> LockstepMode {
+        match self.source {
+            Source::Task(_) => LockstepMode::Task,
+            _ => LockstepMode::Direct,
+        }
+    }
+
+    /// The task's counters and what was refused on the way (task mode only).
+    pub fn task_stats(&self) -> Option<TaskStats> {
+        match &self.source {
+            Source::Task(d) => Some(TaskStats {
+                counters: d.task.counters,
+                imu_gate: d.task.imu_rejected(),
+                gps_gate: d.task.gps_rejected(),
+                imu_inbox_rejected: d.imu_in.rejected,
+                gps_inbox_rejected: d.gps_in.rejected,
+                motor_rejected: d.motor_in.rejected,
+            }),
+            _ => None,
+        }
+    }
+
+    /// Samples the fault schedule altered or dropped so far: (IMU, GPS).
+    pub fn faults_altered(&self) -> (u64, u64) {
+        (self.faults.imu_altered, self.faults.gps_altered)
+    }
+
+    /// The controller task's configuration (task mode only).
+    pub fn task_config(&self) -> Option<&rt_controller::task::ControllerTaskConfig> {
+        match &self.source {
+            Source::Task(d) => Some(d.task.config()),
+            _ => None,
+        }
+    }
+
+    /// The last motor command the task published (task mode only).
+    pub fn last_command(&self) -> Option<MotorCommand> {
+        match &self.source {
+            Source::Task(d) => d.last.map(|o| o.command),
+            _ => None,
         }
     }
 
@@ -275,10 +467,12 @@ impl Lockstep {
         if self.done {
             return None;
         }
-        let step = self.plant.step_s();
+        if matches!(self.source, Source::Task(_)) {
+            return self.next_sample_task();
+        }
         loop {
             let j = self.j;
-            let t = j as f64 * step;
+            let t = self.time_of(j);
             let truth = kinematics(&self.plant);
             let (measurement, valid, trigger) = self.measure(j, t, &truth);
             let mut produced = None;
@@ -335,6 +529,180 @@ impl Lockstep {
         }
     }
 
+    /// Task mode: publish the sensors' messages of each plant step, run a controller cycle at
+    /// each control boundary and apply its command, until the next control sample.
+    fn next_sample_task(&mut self) -> Option<Sample> {
+        loop {
+            let j = self.j;
+            let t = self.time_of(j);
+            let truth = kinematics(&self.plant);
+            let Source::Task(d) = &mut self.source else {
+                return None;
+            };
+            let stamp = d.stamp_ns(j);
+            let control = j.is_multiple_of(self.ctrl_steps);
+            // The sensors process: GPS before IMU within one plant step.
+            match &mut d.sensors {
+                TaskSensors::Truth(sampler) => {
+                    if control {
+                        let m = sampler.sample(&truth);
+                        d.meas_q.push(StateMeasurement {
+                            header: Header::new(SIM_RUN_ID, d.seq[2], stamp, stamp),
+                            position: m.position.into(),
+                            velocity: m.velocity.into(),
+                            euler: m.euler.into(),
+                            rates: m.rates.into(),
+                            acceleration: m.acceleration.into(),
+                        });
+                        d.seq[2] += 1;
+                    }
+                }
+                TaskSensors::Emulated {
+                    imu,
+                    gps,
+                    imu_steps,
+                } => {
+                    gps.tick(t, &truth);
+                    while let Some(g) = gps.poll(t) {
+                        if let Some((reading, delay)) = self.faults.gps(g.reading()) {
+                            self.late_gps
+                                .push_back((t + delay, reading, g.position.into()));
+                        }
+                    }
+                    while self
+                        .late_gps
+                        .front()
+                        .is_some_and(|(due, _, _)| *due <= t + 1e-12)
+                    {
+                        let Some((_, r, _)) = self.late_gps.pop_front() else {
+                            break;
+                        };
+                        // Stamped with the time of validity, as the sensors process does.
+                        let valid_ns = SIM_START_NS as f64 + r.stamp * 1e9;
+                        d.gps_q.push(GpsSample {
+                            header: Header::new(
+                                SIM_RUN_ID,
+                                d.seq[1],
+                                valid_ns.round().max(1.0) as u64,
+                                stamp,
+                            ),
+                            pos_ned: r.position.into(),
+                            vel_ned: r.velocity.into(),
+                            valid: GPS_POS_VALID | GPS_VEL_VALID,
+                            reserved: [0; 7],
+                        });
+                        d.seq[1] += 1;
+                    }
+                    if j.is_multiple_of(*imu_steps) {
+                        let ranges = (imu.config().gyro.range, imu.config().accel.range);
+                        let r = self.faults.imu(imu.sample(t, &truth), ranges);
+                        d.imu_q.push(ImuSample {
+                            header: Header::new(SIM_RUN_ID, d.seq[0], stamp, stamp),
+                            gyro: r.gyro.into(),
+                            accel: r.accel.into(),
+                            mag: r.mag.into(),
+                        });
+                        d.seq[0] += 1;
+                    }
+                }
+            }
+            let mut produced = None;
+            if control {
+                let index = (j / self.ctrl_steps) as u64;
+                let scheduled = SIM_START_NS + index * d.period_ns + d.phase_ns;
+                // The controller's drain: every message published by its wake-up, validated.
+                d.imu_buf.clear();
+                d.gps_buf.clear();
+                d.meas_buf.clear();
+                for m in d.imu_q.drain(..) {
+                    if d.imu_in
+                        .accept_fresh(&m, scheduled, MAX_INPUT_AGE_NS)
+                        .is_ok()
+                    {
+                        d.imu_buf.push(m);
+                    }
+                }
+                for m in d.gps_q.drain(..) {
+                    if d.gps_in
+                        .accept_fresh(&m, scheduled, MAX_INPUT_AGE_NS)
+                        .is_ok()
+                    {
+                        d.gps_buf.push(m);
+                    }
+                }
+                for m in d.meas_q.drain(..) {
+                    if d.meas_in
+                        .accept_fresh(&m, scheduled, MAX_INPUT_AGE_NS)
+                        .is_ok()
+                    {
+                        d.meas_buf.push(m);
+                    }
+                }
+                let gps_used = d.task.counters.gps_used;
+                let out = d.task.cycle(&CycleInput {
+                    index,
+                    scheduled_ns: scheduled,
+                    woke_ns: scheduled,
+                    lateness_ns: 0,
+                    prev_exec_ns: 0,
+                    imu: &d.imu_buf,
+                    gps: &d.gps_buf,
+                    measured: &d.meas_buf,
+                });
+                // Simulated time never misses a deadline.
+                d.task.note_deadline(false);
+                d.last = Some(out);
+                if d.task.counters.gps_used > gps_used {
+                    // The newest fix the estimator accepted (for the soak's outage deadlines).
+                    if let Some(e) = d.task.estimator() {
+                        let h = e.output(t).health;
+                        self.gps_marks.push(GpsMark {
+                            stamp: t - h.time_since_gps,
+                            position: e.output(t).measurement.position.into(),
+                            accepted: true,
+                        });
+                    }
+                }
+                // The plant process: a valid command is applied (rotors off when disarmed);
+                // an invalid one is refused and the previous forces stay.
+                let mut cmd = out.command;
+                cmd.header.publish_ns = scheduled;
+                if d.motor_in.accept(&cmd).is_ok() {
+                    self.forces = if cmd.mode() == Some(MotorMode::Disarmed) {
+                        [0.0; 4]
+                    } else {
+                        cmd.rotor_forces
+                    };
+                }
+                let s = *self.plant.state();
+                let sample = task_sample(&self.params, &self.schedule, t, &s, &out);
+                let lost = !s.iter().all(|v| v.is_finite())
+                    || sample
+                        .error()
+                        .iter()
+                        .any(|e| e.is_nan() || e.abs() >= DIVERGENCE_LIMIT)
+                    || out.command.rotor_forces.iter().any(|f| {
+                        f.is_nan() || f.abs() > FORCE_DIVERGENCE_FACTOR * self.params.f_max
+                    });
+                if lost {
+                    self.diverged_at = Some(t);
+                    self.done = true;
+                }
+                produced = Some(sample);
+            }
+            if j >= self.n_plant {
+                self.done = true;
+            }
+            if !self.done {
+                self.plant.step(&self.forces);
+                self.j += 1;
+            }
+            if produced.is_some() || self.done {
+                return produced;
+            }
+        }
+    }
+
     /// Sensors and estimator at plant step j; the measurement when j is a control instant.
     fn measure(
         &mut self,
@@ -343,8 +711,9 @@ impl Lockstep {
         truth: &TrueKinematics,
     ) -> (Option<Measurement>, bool, bool) {
         let control = j.is_multiple_of(self.ctrl_steps);
-        let stale_after = 3.0 * self.ctrl_steps as f64 * self.plant.step_s() + 1e-9;
+        let stale_after = self.stale_periods * self.ctrl_steps as f64 * self.plant.step_s() + 1e-9;
         match &mut self.source {
+            Source::Task(_) => (None, false, false),
             Source::Truth(sampler) => (control.then(|| sampler.sample(truth)), true, false),
             Source::Sensors {
                 imu,
@@ -391,9 +760,18 @@ impl Lockstep {
     }
 }
 
-/// Runs the scenario with one controller and keeps every sample.
+/// Runs the scenario with one controller (direct composition) and keeps every sample.
 pub fn run(scenario: &Scenario, kind: ControllerKind) -> Result<RunRecord, ConfigError> {
-    let mut sim = Lockstep::new(scenario, kind)?;
+    run_with(scenario, kind, LockstepMode::Direct)
+}
+
+/// Runs the scenario with one controller in the given mode and keeps every sample.
+pub fn run_with(
+    scenario: &Scenario,
+    kind: ControllerKind,
+    mode: LockstepMode,
+) -> Result<RunRecord, ConfigError> {
+    let mut sim = Lockstep::with_mode(scenario, kind, mode)?;
     let n = (scenario.duration_s * sim.scenario.controller.rate_hz).round() as usize;
     let mut samples = Vec::with_capacity(n + 1);
     let mut gps = Vec::new();
@@ -449,5 +827,41 @@ fn record(
         zeta: out.zeta,
         forces: out.rotor_forces,
         saturated: out.saturated,
+    }
+}
+
+/// A control sample of task mode, from the task's telemetry and command.
+fn task_sample(
+    params: &rt_controller::VehicleParams,
+    schedule: &plant_sim::DisturbanceSchedule,
+    t: f64,
+    s: &plant_sim::PlantState,
+    out: &CycleOutput,
+) -> Sample {
+    let tel = &out.telemetry;
+    let fl_state = FlState {
+        euler: dynamics::euler(s),
+        rates: dynamics::rates(s),
+        zeta: tel.zeta,
+        xi: tel.xi,
+    };
+    let b_true = model::b_vector(params, &fl_state, &schedule.aero(t));
+    let mut measured = [0.0; 9];
+    measured[0..3].copy_from_slice(&tel.position);
+    measured[3..6].copy_from_slice(&tel.velocity);
+    measured[6..9].copy_from_slice(&tel.euler);
+    Sample {
+        t,
+        setpoint: tel.setpoint,
+        reference: tel.chi1,
+        state: (*s).into(),
+        measured,
+        position_valid: tel.position_valid != 0,
+        failsafe_trigger: tel.failsafe != 0,
+        b_used: tel.b_hat,
+        b_true: b_true.into(),
+        zeta: tel.zeta,
+        forces: out.command.rotor_forces,
+        saturated: tel.saturated != 0,
     }
 }

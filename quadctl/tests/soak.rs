@@ -148,6 +148,56 @@ value = 0.3
     assert_eq!(r["unexpected_failsafes"], 0);
 }
 
+/// IMU faults: the direct composition raises the failsafe trigger in time but flies no
+/// failsafe, so a 2 s NaN IMU loses the vehicle: the soak must say so (exit 1, a `diverged`
+/// violation), not report a clean stop. The task-driven mode enters the failsafe within
+/// 3 periods for every IMU kind (`quadctl/tests/lockstep_task.rs`).
+#[test]
+fn imu_faults_react_in_time_and_a_lost_vehicle_fails_the_soak() {
+    let d = tempfile::tempdir().expect("tempdir");
+    let faults = d.path().join("faults.toml");
+    std::fs::write(
+        &faults,
+        "[[faults]]\nt = 30.0\ntarget = \"imu\"\nkind = \"nan\"\nduration = 2.0\n",
+    )
+    .expect("write");
+    for task in [false, true] {
+        let out = d.path().join(format!("soak-{task}"));
+        let mut args = vec![
+            "soak",
+            "--lockstep",
+            "--duration",
+            "60",
+            "--gps-dropout",
+            "0",
+            "--faults",
+            faults.to_str().expect("utf8"),
+            "--out",
+            out.to_str().expect("utf8"),
+        ];
+        if task {
+            args.push("--controller-task");
+        }
+        let o = quadctl(&args);
+        let r = report(&out);
+        let f = &r["faults"][0];
+        assert_eq!(f["ok"], true, "task {task}: {f}");
+        // In time: at the latest 3 control periods (100 Hz) after the fault start.
+        let reacted = f["reacted_at"].as_f64().expect("reacted");
+        let deadline = f["deadline"].as_f64().expect("deadline");
+        assert!(deadline - 30.0 <= 0.03 + 1e-6, "{f}");
+        assert!(reacted >= 30.0 && reacted <= deadline, "task {task}: {f}");
+        if !task {
+            assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+            assert_eq!(r["completed"], false);
+            let v = r["violations"].as_array().expect("violations");
+            assert!(v.iter().any(|v| v["kind"] == "diverged"), "{v:?}");
+        } else {
+            assert_eq!(r["mode"], "lockstep-task");
+        }
+    }
+}
+
 #[test]
 fn bad_input_is_refused_with_exit_2_and_keeps_existing_data() {
     let d = tempfile::tempdir().expect("tempdir");

@@ -32,6 +32,11 @@ pub struct SoakArgs {
     /// Fault schedule (TOML, see sensors::faults).
     #[arg(long)]
     pub faults: Option<PathBuf>,
+    /// Lockstep: drive the controller process's `ControllerTask` (input freshness, failsafe
+    /// descent, recovery, estimator re-initialization: real failsafe entries and exits)
+    /// instead of the direct estimator + control-law composition.
+    #[arg(long)]
+    pub controller_task: bool,
     /// Stop at the first invariant violation.
     #[arg(long)]
     pub fail_fast: bool,
@@ -68,6 +73,7 @@ pub fn run(a: SoakArgs) -> Result<()> {
         window_s: a.window_s,
         error_bound_m: a.error_bound_m,
         fail_fast: a.fail_fast,
+        controller_task: a.controller_task,
     };
     cfg.validate().map_err(anyhow::Error::msg)?;
     if !a.lockstep {

@@ -6,7 +6,7 @@ use anyhow::{Context, Result};
 use msgs::{cleanup_dead_nodes, Role, RunEnv};
 use plant_sim::Scenario;
 use rt_controller::controller::ControllerKind;
-use rt_controller::task::{ControllerTaskConfig, GpsSheet, MeasurementSource, SetpointStep};
+use rt_controller::task::{ControllerTaskConfig, GpsSheet, MeasurementSource};
 use sensors::SensorProfile;
 use serde::{Deserialize, Serialize};
 use std::os::unix::fs::{DirBuilderExt, PermissionsExt};
@@ -43,19 +43,10 @@ pub fn controller_task_config(s: &Scenario, kind: ControllerKind) -> ControllerT
         gps_latency_s: gps.latency_s,
         gps_period_s: gps.period_s,
         mag_field_ned: imu.mag_field_ned,
+        imu_ranges: Some([imu.gyro.range, imu.accel.range]),
         initial_position: s.initial.position,
         initial_yaw: s.initial.yaw,
-        setpoints: s
-            .setpoints
-            .iter()
-            .map(|c| SetpointStep {
-                t: c.t,
-                x: c.x,
-                y: c.y,
-                z: c.z,
-                psi: c.psi,
-            })
-            .collect(),
+        setpoints: s.setpoints.clone(),
         mission_period_s: s.mission_period_s,
         failsafe: Default::default(),
         stale_periods: 3.0,

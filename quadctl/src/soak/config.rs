@@ -19,6 +19,9 @@ pub struct SoakConfig {
     /// Tracking error (|position − χ1|, m) above which a sample violates the invariant.
     pub error_bound_m: f64,
     pub fail_fast: bool,
+    /// Lockstep with the controller process's task (real failsafe) instead of the direct
+    /// composition.
+    pub controller_task: bool,
 }
 
 /// "90s", "10m", "2h", "1.5h" or plain seconds.
@@ -159,13 +162,42 @@ pub fn describe(f: &Fault) -> String {
 }
 
 /// What bounds the reaction times: the estimator's GPS timeout, the largest GPS
-/// inter-arrival time, the control period and the IMU staleness limit (3 periods).
+/// inter-arrival time, the control period, the IMU period and the controller's staleness
+/// limit (`stale_periods` control periods, from its task configuration).
 #[derive(Debug, Clone, Copy)]
 pub struct ReactionLimits {
     pub gps_timeout: f64,
     pub gps_max_gap: f64,
     pub gps_latency: f64,
     pub control_period: f64,
+    pub imu_period: f64,
+    pub stale_periods: f64,
+}
+
+impl ReactionLimits {
+    /// Latest failsafe entry after the start of an IMU fault of this kind (s).
+    ///
+    /// The gate rejects a faulty sample after `n` of them (NaN: the first, the message
+    /// validation refuses it already; stuck: `FROZEN_AFTER_REPEATS` repeats of the previous
+    /// sample; saturated: `SATURATED_AFTER_SAMPLES` at the range limit), so the newest valid
+    /// sample is at most one IMU period before the fault start plus `n − 1` IMU periods after
+    /// it. The task enters the failsafe at the first cycle whose scheduled instant is more
+    /// than `stale_periods` control periods after that sample; cycles come every control
+    /// period, so that cycle is at most `stale_periods` periods after the fault start (plus
+    /// the detection samples beyond the first).
+    pub fn imu_fault_reaction(&self, kind: FaultKind) -> f64 {
+        use rt_controller::estimator::gate::{FROZEN_AFTER_REPEATS, SATURATED_AFTER_SAMPLES};
+        let n = match kind {
+            FaultKind::Stuck => FROZEN_AFTER_REPEATS,
+            FaultKind::Saturated => SATURATED_AFTER_SAMPLES,
+            _ => 1,
+        };
+        // The sample preceding the fault is valid: at most one IMU period before its start.
+        let last_valid = -self.imu_period + (n.saturating_sub(1)) as f64 * self.imu_period;
+        let stale_at = last_valid + self.stale_periods * self.control_period;
+        // The next cycle boundary after the limit is passed (at most one period later).
+        stale_at + self.control_period + 1e-9
+    }
 }
 
 /// How the stack must react to a fault.
@@ -185,8 +217,8 @@ pub fn expected_reaction(f: &Fault, l: &ReactionLimits) -> Reaction {
     // Position invalid: the last good fix is at most one GPS gap before the fault; the flag
     // drops a timeout after it, seen at the next control sample.
     let gps_lost = l.gps_max_gap + l.gps_timeout + l.control_period;
-    // IMU stale: older than 3 periods, seen at the next control sample.
-    let imu_lost = 4.0 * l.control_period + 1e-9;
+    // IMU stale: the newest valid sample older than the staleness limit.
+    let imu_lost = l.imu_fault_reaction(f.kind);
     match (f.target, f.kind) {
         (Target::Gps, FaultKind::Stuck | FaultKind::Garbage | FaultKind::Wrong) => {
             Reaction::FailsafeWithin(gps_lost)

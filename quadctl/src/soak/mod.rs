@@ -12,7 +12,7 @@ pub use config::{
 };
 pub use monitor::{SoakMonitor, SoakReport, Violation, WindowReport};
 
-use crate::lockstep::Lockstep;
+use crate::lockstep::{Lockstep, LockstepMode};
 use anyhow::Result;
 use plant_sim::Scenario;
 use rt_controller::controller::ControllerKind;
@@ -36,15 +36,29 @@ pub fn run_lockstep(
         .validate()
         .map_err(|e| anyhow::anyhow!("soak scenario: {e}"))?;
     cfg.lockstep_faults_only().map_err(anyhow::Error::msg)?;
-    let mut sim = Lockstep::new(&scenario, ControllerKind::Adrc)?;
+    // With the controller process's task, its failsafe entries and exits are the reactions;
+    // with the direct composition, the failsafe trigger (the task's staleness and
+    // position-validity rule, not flown).
+    let mode = if cfg.controller_task {
+        LockstepMode::Task
+    } else {
+        LockstepMode::Direct
+    };
+    let mut sim = Lockstep::with_mode(&scenario, ControllerKind::Adrc, mode)?;
     let period = 1.0 / scenario.controller.rate_hz;
     let timeout = scenario.estimator.gps_timeout_s;
     let gps = scenario.sensors.gps_config();
+    // The controller process's staleness limit (the direct composition's trigger uses it too).
+    let stale_periods =
+        crate::realtime::setup::controller_task_config(&scenario, ControllerKind::Adrc)
+            .stale_periods;
     let limits = ReactionLimits {
         gps_timeout: timeout,
         gps_max_gap: gps.period_s + gps.jitter_s,
         gps_latency: gps.latency_s,
         control_period: period,
+        imu_period: 1.0 / scenario.sensors.imu_config().rate_hz,
+        stale_periods,
     };
     let mut monitor = SoakMonitor::new(
         cfg.window_s,
@@ -68,7 +82,11 @@ pub fn run_lockstep(
     let report = |m: &SoakMonitor, done: bool, wall: f64| {
         m.report(
             &scenario.name,
-            "lockstep",
+            if cfg.controller_task {
+                "lockstep-task"
+            } else {
+                "lockstep"
+            },
             cfg.seed,
             cfg.duration_s,
             done,
@@ -95,6 +113,9 @@ pub fn run_lockstep(
             stopped_early = true;
             break;
         }
+    }
+    if let Some(t) = sim.diverged_at {
+        monitor.diverged(t);
     }
     let wall = started.elapsed().as_secs_f64();
     let w = monitor.close_window(proc_stats::rss_kib(me), proc_stats::open_fds(me), wall);

@@ -265,6 +265,17 @@ impl SoakMonitor {
         });
     }
 
+    /// The run was stopped because the vehicle was lost (state non-finite or far from its
+    /// reference, or a commanded force no rotor could produce): a violation.
+    pub fn diverged(&mut self, t: f64) {
+        self.violate(
+            t,
+            "diverged",
+            "the vehicle was lost (state or command out of any sane range); the soak stopped"
+                .into(),
+        );
+    }
+
     pub fn violations(&self) -> &[Violation] {
         &self.violations
     }

@@ -1,0 +1,276 @@
+//! The task-driven lockstep (the controller process's `ControllerTask` fed simulated messages)
+//! against the direct composition, and its reactions to IMU faults.
+
+use plant_sim::Scenario;
+use quadctl::lockstep::{run_with, Lockstep, LockstepMode, RunRecord, Sample};
+use quadctl::soak::{ReactionLimits, SoakConfig};
+use rt_controller::controller::ControllerKind;
+use sensors::faults::{Fault, FaultKind, FaultSchedule, Target};
+use sensors::SensorProfile;
+
+/// Max and RMS of the tracking error (χ1 − output) per channel x, y, z, ψ.
+fn tracking_stats(r: &RunRecord) -> ([f64; 4], [f64; 4]) {
+    let mut max = [0.0f64; 4];
+    let mut sq = [0.0f64; 4];
+    for s in &r.samples {
+        let e = s.error();
+        for i in 0..4 {
+            max[i] = max[i].max(e[i].abs());
+            sq[i] += e[i] * e[i];
+        }
+    }
+    let n = r.samples.len() as f64;
+    (max, sq.map(|v| (v / n).sqrt()))
+}
+
+fn paper_on_sensors() -> Scenario {
+    let mut s = Scenario::paper();
+    s.sensors.profile = SensorProfile::Paper;
+    s.seed = 7;
+    s
+}
+
+#[test]
+fn task_driven_lockstep_tracks_like_the_direct_composition() {
+    let s = paper_on_sensors();
+    let direct = run_with(&s, ControllerKind::Adrc, LockstepMode::Direct).expect("direct");
+    let task = run_with(&s, ControllerKind::Adrc, LockstepMode::Task).expect("task");
+    assert_eq!(direct.diverged_at, None);
+    assert_eq!(task.diverged_at, None);
+    assert_eq!(direct.samples.len(), task.samples.len());
+    let (dmax, drms) = tracking_stats(&direct);
+    let (tmax, trms) = tracking_stats(&task);
+    let mut worst = 0.0f64;
+    for (a, b) in direct.samples.iter().zip(&task.samples) {
+        for i in 0..4 {
+            worst = worst.max((a.error()[i] - b.error()[i]).abs());
+        }
+    }
+    eprintln!("direct max {dmax:?} rms {drms:?}");
+    eprintln!("task   max {tmax:?} rms {trms:?}");
+    eprintln!("largest per-sample difference {worst:e}");
+    for i in 0..4 {
+        assert!(
+            (dmax[i] - tmax[i]).abs() <= 1e-6,
+            "max[{i}] {} vs {}",
+            dmax[i],
+            tmax[i]
+        );
+        assert!(
+            (drms[i] - trms[i]).abs() <= 1e-6,
+            "rms[{i}] {} vs {}",
+            drms[i],
+            trms[i]
+        );
+    }
+    // No failsafe on the clean run.
+    assert!(task.samples.iter().all(|s| !s.failsafe_trigger));
+}
+
+/// One sensor fault on the looped paper mission (the soak scenario, task mode).
+fn fault_run(
+    target: Target,
+    kind: FaultKind,
+    t: f64,
+    duration: f64,
+) -> (Vec<Sample>, Lockstep, ReactionLimits, Fault) {
+    let fault = Fault {
+        t,
+        target,
+        kind,
+        duration,
+        value: 0.0,
+    };
+    let cfg = SoakConfig {
+        duration_s: 60.0,
+        seed: 7,
+        gps_jitter_s: 0.03,
+        gps_dropout: 0.0,
+        gps_outages: Vec::new(),
+        faults: FaultSchedule {
+            faults: vec![fault],
+        },
+        window_s: 10.0,
+        error_bound_m: 1.0,
+        fail_fast: false,
+        controller_task: true,
+    };
+    cfg.validate().expect("valid soak");
+    let scenario = cfg.scenario(&Scenario::paper());
+    let mut sim =
+        Lockstep::with_mode(&scenario, ControllerKind::Adrc, LockstepMode::Task).expect("task");
+    let task = sim.task_config().expect("task mode").clone();
+    let gps = scenario.sensors.gps_config();
+    let limits = ReactionLimits {
+        gps_timeout: scenario.estimator.gps_timeout_s,
+        gps_max_gap: gps.period_s + gps.jitter_s,
+        gps_latency: gps.latency_s,
+        control_period: 1.0 / scenario.controller.rate_hz,
+        imu_period: 1.0 / scenario.sensors.imu_config().rate_hz,
+        stale_periods: task.stale_periods,
+    };
+    let mut samples = Vec::new();
+    while let Some(s) = sim.next_sample() {
+        samples.push(s);
+    }
+    (samples, sim, limits, fault)
+}
+
+/// The IMU fault durations of `scenarios/faults-sensors.toml` (2 s) and a short one (0.5 s,
+/// bridged by the task instead of re-initializing the estimator).
+const IMU_FAULT_S: [f64; 2] = [2.0, 0.5];
+
+/// Rejected and counted, IMU treated as stale, failsafe entered within the bound derived
+/// from the task's staleness limit and the gate's detection rule, and never a NaN in a
+/// command.
+fn check_imu_fault_detection(kind: FaultKind) {
+    for duration in IMU_FAULT_S {
+        let (samples, sim, limits, fault) = fault_run(Target::Imu, kind, 30.0, duration);
+        let period = limits.control_period;
+        // No NaN/Inf in what the task commanded or published, whatever happens to the vehicle.
+        for s in &samples {
+            assert!(
+                s.forces.iter().chain(&s.measured).all(|v| v.is_finite()),
+                "{kind:?} {duration} s: non-finite command or estimate at {}",
+                s.t
+            );
+        }
+        if let Some(cmd) = sim.last_command() {
+            assert!(cmd.rotor_forces.iter().all(|f| f.is_finite()));
+        }
+        let stats = sim.task_stats().expect("task");
+        let (altered, _) = sim.faults_altered();
+        let expected = (duration / limits.imu_period).round() as u64;
+        assert!(altered.abs_diff(expected) <= 1, "{altered} vs {expected}");
+        match kind {
+            // The message validation refuses NaN before the gate sees it (as in the process).
+            FaultKind::Nan => assert_eq!(stats.imu_inbox_rejected, altered, "{stats:?}"),
+            FaultKind::Stuck => assert_eq!(stats.imu_gate.frozen, altered, "{stats:?}"),
+            FaultKind::Saturated => assert_eq!(stats.imu_gate.saturated, altered, "{stats:?}"),
+            _ => unreachable!(),
+        }
+        // Nothing before the fault; the first failsafe is for the IMU, in time.
+        assert!(samples
+            .iter()
+            .filter(|s| s.t < fault.t)
+            .all(|s| !s.failsafe_trigger));
+        let entered = samples
+            .iter()
+            .find(|s| s.failsafe_trigger)
+            .map(|s| s.t)
+            .expect("failsafe entered");
+        let bound = limits.imu_fault_reaction(kind);
+        assert!(bound <= 3.0 * period + 1e-9, "bound {bound}");
+        assert!(
+            entered >= fault.t && entered - fault.t <= bound,
+            "{kind:?}: entered at {entered}, fault at {}, bound {bound}",
+            fault.t
+        );
+        assert!(
+            stats.counters.entries_imu_stale >= 1,
+            "{:?}",
+            stats.counters
+        );
+        eprintln!(
+            "{kind:?} {duration} s: failsafe {:.3} s ({:.0} periods) after the fault start, bound {:.3} s; {:?}",
+            entered - fault.t,
+            (entered - fault.t) / period,
+            bound,
+            stats.counters
+        );
+    }
+}
+
+#[test]
+fn imu_nan_is_refused_goes_stale_and_enters_the_failsafe_in_time() {
+    check_imu_fault_detection(FaultKind::Nan);
+}
+
+#[test]
+fn imu_stuck_is_rejected_goes_stale_and_enters_the_failsafe_in_time() {
+    check_imu_fault_detection(FaultKind::Stuck);
+}
+
+#[test]
+fn imu_saturated_is_rejected_goes_stale_and_enters_the_failsafe_in_time() {
+    check_imu_fault_detection(FaultKind::Saturated);
+}
+
+/// Failsafe left after the fault once the data is fresh and valid, and tracking back.
+/// KNOWN FAILURE (see docs/soak.md): a 2 s IMU loss is flown blind (equal rotor forces) and
+/// the paper's aerodynamic moments tumble the vehicle into the ground; after a 0.5 s loss the
+/// estimate bridged over the gap is off by ~1 m/s, the innovation gate refuses every fix,
+/// and a GPS-invalid failsafe follows in which the level descent drifts with the 1 N wind.
+#[test]
+#[ignore = "known failure: no recovery after an IMU loss (docs/soak.md, lockstep task mode)"]
+fn imu_faults_are_left_and_tracking_comes_back() {
+    for kind in [FaultKind::Nan, FaultKind::Stuck, FaultKind::Saturated] {
+        for duration in IMU_FAULT_S {
+            let (samples, sim, limits, fault) = fault_run(Target::Imu, kind, 30.0, duration);
+            let cfg = sim.task_config().expect("task").clone();
+            let end = fault.t + fault.duration;
+            assert_eq!(sim.diverged_at, None, "{kind:?} {duration} s: diverged");
+            let c = sim.task_stats().expect("task").counters;
+            assert_eq!(
+                (c.failsafe_entries, c.failsafe_exits),
+                (1, 1),
+                "{kind:?}: {c:?}"
+            );
+            let entered = samples
+                .iter()
+                .find(|s| s.failsafe_trigger)
+                .map_or(f64::NAN, |s| s.t);
+            let left = samples
+                .iter()
+                .filter(|s| s.t > entered)
+                .find(|s| !s.failsafe_trigger)
+                .map_or(f64::INFINITY, |s| s.t);
+            let recovery_bound = limits.gps_max_gap
+                + limits.gps_latency
+                + (cfg.recovery_cycles as f64 + 2.0) * limits.control_period;
+            assert!(
+                left > end && left - end <= recovery_bound,
+                "{kind:?}: left at {left}"
+            );
+            let worst = samples
+                .iter()
+                .filter(|s| s.t >= left + 2.0)
+                .map(|s| {
+                    let e = s.error();
+                    (e[0] * e[0] + e[1] * e[1] + e[2] * e[2]).sqrt()
+                })
+                .fold(0.0, f64::max);
+            assert!(worst < 1.0, "{kind:?}: tracking {worst} m after recovery");
+        }
+    }
+}
+
+/// A stuck receiver repeats a fix that looks fresh: the failsafe's descent must not fly on it
+/// (it did, holding the thrust at its minimum into the ground at ~3 m/s). On the estimator's
+/// dead-reckoned vertical state it descends at the commanded rate, offset only by the
+/// scenario's vertical aerodynamic force against the velocity loop.
+#[test]
+fn a_stuck_gps_failsafe_descends_at_the_commanded_rate() {
+    let (samples, sim, _limits, fault) = fault_run(Target::Gps, FaultKind::Stuck, 30.0, 5.0);
+    let cfg = sim.task_config().expect("task").clone();
+    let c = sim.task_stats().expect("task").counters;
+    assert!(c.entries_gps_invalid >= 1, "{c:?}");
+    let s = Scenario::paper();
+    let az_max = s
+        .disturbances
+        .iter()
+        .filter(|d| d.channel == plant_sim::Channel::Az)
+        .map(|d| d.value.abs() + d.amplitude.abs())
+        .sum::<f64>();
+    let fs = cfg.failsafe;
+    let bound = fs.descent_rate_mps + az_max / (s.vehicle.mass * fs.velocity_gain);
+    let airborne_fs: Vec<f64> = samples
+        .iter()
+        .filter(|x| x.failsafe_trigger && x.t < fault.t + fault.duration && x.state[2] < -0.05)
+        .map(|x| x.state[8])
+        .collect();
+    assert!(!airborne_fs.is_empty());
+    let w_max = airborne_fs.iter().copied().fold(f64::MIN, f64::max);
+    eprintln!("stuck GPS: failsafe descent at most {w_max:.3} m/s (bound {bound:.3})");
+    assert!(w_max <= bound, "descent {w_max} m/s > {bound}");
+}
