@@ -232,6 +232,7 @@ fn controller_task(start: u64) -> rt_controller::task::ControllerTask {
         gps_latency_s: 0.0,
         gps_period_s: 0.1,
         mag_field_ned: [0.5, 0.0, 0.866],
+        imu_ranges: None,
         initial_position: [0.0, 0.0, -1.0],
         initial_yaw: 0.0,
         setpoints: Vec::new(),

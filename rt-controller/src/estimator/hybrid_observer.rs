@@ -149,24 +149,43 @@ impl HybridObserver {
     }
 
     /// Widens the position/velocity uncertainty after an IMU outage of `gap` seconds during
-    /// which the vehicle may have had an unseen acceleration of `accel_std` (1σ, white over
-    /// the gap): without it the first fixes after the outage fail the innovation gate and the
-    /// estimate never comes back.
-    pub fn widen(&mut self, gap: f64, accel_std: f64) {
-        let (g, a2) = (gap.max(0.0), accel_std * accel_std);
-        let q = Matrix3::new(
-            g.powi(4) / 4.0,
-            g.powi(3) / 2.0,
-            0.0,
-            g.powi(3) / 2.0,
-            g * g,
-            0.0,
-            0.0,
-            0.0,
-            0.0,
-        ) * a2;
+    /// which the vehicle had an unseen acceleration, modelled as white noise of density
+    /// `accel_density` (m/s²/√Hz): Q = q²·[[g³/3, g²/2], [g²/2, g]]. Without it the first fixes
+    /// after the outage fail the innovation gate and the estimate never comes back. (The
+    /// piecewise-constant model [[g⁴/4, g³/2], [g³/2, g²]] is rank 1: added to a small P it
+    /// leaves P nearly singular, and the next fix's update drove P negative.)
+    ///
+    /// The buffered states from inside the gap are widened too (by the time since its start):
+    /// a latency-compensated fix is judged against the state at its stamp.
+    pub fn widen(&mut self, gap: f64, accel_density: f64) {
+        let a2 = accel_density * accel_density;
+        let q = |g: f64| {
+            let g = g.max(0.0);
+            Matrix3::new(
+                g.powi(3) / 3.0,
+                g.powi(2) / 2.0,
+                0.0,
+                g.powi(2) / 2.0,
+                g,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+            ) * a2
+        };
+        let start = self.t - gap.max(0.0);
+        let now = q(gap);
         for i in 0..3 {
-            self.p[i] += q;
+            self.p[i] += now;
+        }
+        for k in 0..self.len {
+            let e = &mut self.history[(self.head + k) % HISTORY];
+            if e.t > start {
+                let w = q(e.t - start);
+                for i in 0..3 {
+                    e.p[i] += w;
+                }
+            }
         }
     }
 
@@ -274,6 +293,11 @@ impl HybridObserver {
                 },
             )
         };
+        // A fix newer than the newest state (it arrived before the IMU sample of its instant)
+        // is taken as valid at that state: the update is then applied where its gain was
+        // computed. Judging it ahead (at the stamp) and subtracting the gain of that larger
+        // covariance from the current one drove P negative once P was wide (after an outage).
+        let tv = tv.min(self.t);
         // Bring the buffered state from its own time to the stamp (less than one IMU step).
         let gap = (tv - base.t).max(0.0);
         let fg = transition(gap);
@@ -381,5 +405,50 @@ mod tests {
         assert!((o.position() - before).norm() < 1e-12);
         o.propagate(0.02, &Vector3::zeros());
         assert!(o.position()[0] > before[0]);
+    }
+}
+
+#[cfg(test)]
+mod widen_tests {
+    use super::*;
+
+    fn tune() -> ObserverTuning {
+        ObserverTuning {
+            accel_noise_density: 0.02,
+            accel_bias_walk: 0.005,
+            gps_position_std: [0.0075; 3],
+            gps_velocity_std: 0.02,
+            gate_sigma: 6.0,
+            spread_tau: 0.1,
+            max_position_rate: 0.2,
+            max_velocity_rate: 3.0,
+            latency_compensation: true,
+        }
+    }
+
+    #[test]
+    fn widening_keeps_the_covariance_positive_definite() {
+        let mut o = HybridObserver::new(tune(), 0.0, &Vector3::zeros());
+        for k in 1..=300 {
+            o.propagate(k as f64 * 0.01, &Vector3::zeros());
+            if k % 10 == 0 {
+                o.correct(k as f64 * 0.01, &Vector3::zeros(), &Vector3::zeros());
+            }
+        }
+        o.widen(0.51, 3.0);
+        for k in 301..=330 {
+            o.propagate(k as f64 * 0.01, &Vector3::zeros());
+            if k == 310 {
+                // The first fix, well off the bridged estimate: accepted (the gate opened), and
+                // the update keeps P positive definite.
+                let v = o.correct(3.1, &Vector3::new(0.3, 0.0, 0.0), &Vector3::new(0.8, 0.0, 0.0));
+                assert_eq!(v, GpsVerdict::Accepted);
+            }
+            for i in 0..3 {
+                let p = o.p[i];
+                assert!(p[(0, 0)] > 0.0 && p[(1, 1)] > 0.0, "k {k}: {p}");
+                assert!(p.determinant() > -1e-12, "k {k}: {p}");
+            }
+        }
     }
 }
