@@ -66,6 +66,10 @@ pub struct ChildArgs {
     /// Every N-th cycle sleeps past the next period boundary (0 = never).
     #[arg(long, default_value_t = 0)]
     pub inject_overrun_every: u64,
+    /// Overrun while the scenario time is in START+LEN (s), each cycle ending MS ms past
+    /// the next boundary (0 = a tenth of the period): `START+LEN+MS`, repeatable (at most 8).
+    #[arg(long = "inject-overrun-window", value_parser = parse_overrun_window)]
+    pub inject_overrun_windows: Vec<(f64, f64, f64)>,
     /// Deadline as a share of the period.
     #[arg(long, default_value_t = 0.5)]
     pub deadline_fraction: f64,
@@ -75,6 +79,31 @@ pub struct ChildArgs {
     /// What an escalation does: warn or failsafe.
     #[arg(long, default_value = "failsafe", value_parser = ["warn", "failsafe"])]
     pub escalation: String,
+}
+
+/// `START+LEN+MS` (s, s, ms) with START >= 0, 0 < LEN <= 60 and 0 <= MS <= 1000.
+pub fn parse_overrun_window(s: &str) -> Result<(f64, f64, f64), String> {
+    let err = || {
+        format!("overrun window `{s}`: expected START+LEN+MS with START >= 0 s, 0 < LEN <= 60 s and 0 <= MS <= 1000 ms")
+    };
+    let v: Vec<f64> = s
+        .split('+')
+        .map(|x| x.trim().parse::<f64>().map_err(|_| err()))
+        .collect::<Result<_, _>>()?;
+    match v[..] {
+        [a, l, ms]
+            if a.is_finite()
+                && a >= 0.0
+                && l.is_finite()
+                && l > 0.0
+                && l <= 60.0
+                && ms.is_finite()
+                && (0.0..=1000.0).contains(&ms) =>
+        {
+            Ok((a, l, ms))
+        }
+        _ => Err(err()),
+    }
 }
 
 fn parse_u64(s: &str) -> Result<u64, String> {
@@ -119,8 +148,43 @@ impl ChildArgs {
                 escalation: self.escalation_action(),
                 ..MonitorConfig::new(period_ns)
             },
-            OverrunInjector::every(self.inject_overrun_every, period_ns),
+            self.overrun_injector(period_ns)?,
         )
+    }
+
+    /// `--inject-overrun-every` alone: every N-th cycle; with windows: every N-th (at least
+    /// every) cycle inside them.
+    pub fn overrun_injector(&self, period_ns: u64) -> Result<OverrunInjector, RtError> {
+        if self.inject_overrun_windows.is_empty() {
+            return Ok(OverrunInjector::every(self.inject_overrun_every, period_ns));
+        }
+        // All windows share one overshoot: the largest asked for.
+        let ms = self
+            .inject_overrun_windows
+            .iter()
+            .map(|w| w.2)
+            .fold(0.0, f64::max);
+        let overshoot = if ms > 0.0 {
+            (ms * 1e6) as u64
+        } else {
+            period_ns / 10
+        };
+        let windows: Vec<(u64, u64)> = self
+            .inject_overrun_windows
+            .iter()
+            .map(|(a, l, _)| {
+                let a = self.start_ns.saturating_add((a * 1e9) as u64);
+                (a, a.saturating_add((l * 1e9) as u64))
+            })
+            .collect();
+        OverrunInjector::windowed(self.inject_overrun_every, overshoot, &windows).ok_or_else(|| {
+            RtError::Config(crate::config::ConfigError::new(
+                "--inject-overrun-window",
+                format!("{} windows", windows.len()),
+                "too many",
+                format!("at most {}", crate::rt::overrun::MAX_WINDOWS),
+            ))
+        })
     }
 
     pub fn report_path(&self, process: &str, what: &str) -> PathBuf {

@@ -5,7 +5,7 @@
 //! ```toml
 //! [[faults]]
 //! t = 30.0            # start (s of scenario time)
-//! target = "gps"      # gps | imu | sensors | controller | plant-sim
+//! target = "gps"      # gps | imu | sensors | controller (or rt-controller) | plant-sim
 //! kind = "wrong"      # see `FaultKind`
 //! duration = 5.0      # s (0 = instantaneous: kill)
 //! value = 20.0        # kind-specific magnitude (see `FaultKind`)
@@ -23,6 +23,8 @@ pub enum Target {
     Gps,
     Imu,
     Sensors,
+    /// The controller process; `rt-controller` (its binary's name) is accepted too.
+    #[serde(alias = "rt-controller")]
     Controller,
     PlantSim,
 }
@@ -182,6 +184,21 @@ impl FaultSchedule {
                     "{} = {}: out of range for `{}` (allowed: {lo} <= value <= {hi}, {what})",
                     field("value"),
                     f.value,
+                    f.kind.name()
+                ));
+            }
+            if f.kind == FaultKind::Kill && f.duration != 0.0 {
+                return Err(format!(
+                    "{} = {}: `kill` is instantaneous (allowed: duration = 0 or absent)",
+                    field("duration"),
+                    f.duration
+                ));
+            }
+            if matches!(f.kind, FaultKind::Stop | FaultKind::Overrun) && f.duration > 60.0 {
+                return Err(format!(
+                    "{} = {}: out of range for `{}` (allowed: 0 < duration <= 60 s)",
+                    field("duration"),
+                    f.duration,
                     f.kind.name()
                 ));
             }
@@ -368,6 +385,53 @@ mod tests {
             .unwrap_err()
             .0
             .contains("unknown field"));
+    }
+
+    #[test]
+    fn process_faults_parse_and_bad_ones_name_the_field() {
+        let text = "[[faults]]\nt = 20.0\ntarget = \"sensors\"\nkind = \"kill\"\n\n\
+                    [[faults]]\nt = 40.0\ntarget = \"rt-controller\"\nkind = \"stop\"\nduration = 0.2\n\n\
+                    [[faults]]\nt = 50.0\ntarget = \"controller\"\nkind = \"overrun\"\nduration = 0.5\nvalue = 2.0\n";
+        let s = FaultSchedule::from_toml_str(text, "x").expect("valid");
+        assert_eq!(s.faults[1].target, Target::Controller);
+        assert_eq!(s.process_faults().count(), 3);
+        let check = |text: &str, want: &[&str]| {
+            let e = FaultSchedule::from_toml_str(text, "x").unwrap_err().0;
+            for w in want {
+                assert!(e.contains(w), "{e} lacks {w}");
+            }
+        };
+        check(
+            &text.replace("kind = \"kill\"", "kind = \"kill\"\nduration = 3.0"),
+            &["faults[0].duration = 3", "instantaneous"],
+        );
+        check(
+            &text.replace("duration = 0.2", "duration = 0"),
+            &["faults[1].duration = 0", "needs a duration"],
+        );
+        check(
+            &text.replace("duration = 0.2", "duration = 120"),
+            &["faults[1].duration = 120", "0 < duration <= 60"],
+        );
+        check(
+            &text.replace("target = \"controller\"", "target = \"sensors\""),
+            &["faults[2].target = sensors", "allowed: controller"],
+        );
+        check(
+            &text.replace("target = \"sensors\"", "target = \"gps\""),
+            &[
+                "faults[0].target = gps",
+                "allowed: sensors, controller, plant-sim",
+            ],
+        );
+        check(
+            &text.replace("target = \"sensors\"", "target = \"quadctl\""),
+            &["not valid", "quadctl"],
+        );
+        check(
+            &text.replace("value = 2.0", "value = 5000"),
+            &["faults[2].value = 5000", "0 <= value <= 1000"],
+        );
     }
 
     #[test]

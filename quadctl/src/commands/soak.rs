@@ -46,6 +46,37 @@ pub struct SoakArgs {
     pub error_bound_m: f64,
     #[arg(long, default_value = "runs/soak")]
     pub out: PathBuf,
+    /// Real-time soak: sensor profile (`truth`, `paper`, `realistic`); default `paper`.
+    #[arg(long, value_parser = ["truth", "paper", "realistic"])]
+    pub sensors: Option<String>,
+    /// Real-time soak: every process SCHED_OTHER without memory locking.
+    #[arg(long)]
+    pub no_rt: bool,
+    /// Real-time soak: restarts allowed per crashed child.
+    #[arg(long, default_value_t = 3)]
+    pub max_restarts: u32,
+    /// Real-time soak: delay before a crashed child is restarted (ms).
+    #[arg(long, default_value_t = 200)]
+    pub restart_delay_ms: u64,
+    /// Real-time soak: the plant treats a motor command older than this as stale (ms).
+    #[arg(long, default_value_t = 50.0)]
+    pub stale_command_ms: f64,
+    /// Real-time soak: what the plant does with a stale command (`hover` by default: with
+    /// `cut`, a 200 ms stop of the controller drops the vehicle and the ADRC does not recover).
+    #[arg(long, default_value = "hover", value_parser = ["cut", "hold", "hover"])]
+    pub stale_action: String,
+    /// Real-time soak: consecutive deadline misses that escalate.
+    #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u32).range(1..))]
+    pub escalate_after: u32,
+    /// Real-time soak: what an escalation does.
+    #[arg(long, default_value = "failsafe", value_parser = ["warn", "failsafe"])]
+    pub escalation: String,
+    /// Real-time soak: directory of plant-sim, sensors and rt-controller.
+    #[arg(long)]
+    pub bin_dir: Option<PathBuf>,
+    /// Real-time soak: parent of the run's private iceoryx2 root.
+    #[arg(long, default_value = quadctl::realtime::setup::DEFAULT_IPC_BASE)]
+    pub ipc_base: PathBuf,
 }
 
 pub fn run(a: SoakArgs) -> Result<()> {
@@ -63,7 +94,7 @@ pub fn run(a: SoakArgs) -> Result<()> {
         seed: a.seed,
         gps_jitter_s: a.gps_jitter_ms / 1e3,
         gps_dropout: a.gps_dropout,
-        gps_outages: a.gps_outages,
+        gps_outages: a.gps_outages.clone(),
         faults,
         window_s: a.window_s,
         error_bound_m: a.error_bound_m,
@@ -71,8 +102,11 @@ pub fn run(a: SoakArgs) -> Result<()> {
     };
     cfg.validate().map_err(anyhow::Error::msg)?;
     if !a.lockstep {
+        return run_realtime(&a, &base, &cfg);
+    }
+    if a.sensors.is_some() {
         bail!(
-            "real-time soak needs the real-time processes (`quadctl run`), which this build does not have yet; use --lockstep"
+            "--sensors: only for the real-time soak (the lockstep soak flies the `paper` sensors)"
         );
     }
     report::prepare_out_dir(&a.out)?;
@@ -92,6 +126,45 @@ pub fn run(a: SoakArgs) -> Result<()> {
     super::say(&quadctl::soak::writer::markdown(&r));
     super::say(&format!("wrote {}\n", a.out.display()));
     if r.violations_total > 0 {
+        std::process::exit(1);
+    }
+    Ok(())
+}
+
+fn run_realtime(a: &SoakArgs, base: &plant_sim::Scenario, cfg: &SoakConfig) -> Result<()> {
+    let mut scenario = cfg.scenario(base);
+    if let Some(p) = &a.sensors {
+        scenario.sensors.profile = sensors::SensorProfile::parse(p)
+            .ok_or_else(|| anyhow::anyhow!("--sensors = {p}: allowed: truth, paper, realistic"))?;
+    }
+    let mut o = quadctl::realtime::RunOptions::new(scenario);
+    o.out_dir = a.out.clone();
+    if a.no_rt {
+        o.priority = None;
+    }
+    o.max_restarts = a.max_restarts;
+    o.restart_delay_ms = a.restart_delay_ms;
+    o.stale_command_ms = a.stale_command_ms;
+    o.stale_action = a.stale_action.clone();
+    o.escalate_after = a.escalate_after;
+    o.escalation = a.escalation.clone();
+    o.bin_dir = a.bin_dir.clone();
+    o.ipc_base = a.ipc_base.clone();
+    o.validate()?;
+    let interactive = std::io::IsTerminal::is_terminal(&std::io::stderr());
+    let duration = cfg.duration_s;
+    let r = soak::realtime::run_realtime(cfg, o, move |w, r| {
+        if interactive {
+            eprint!("{}", soak::realtime::progress_line(w, r, duration));
+            let _ = std::io::stderr().flush();
+        }
+    })?;
+    if interactive {
+        eprintln!();
+    }
+    super::say(&soak::realtime::markdown(&r));
+    super::say(&format!("wrote {}\n", a.out.display()));
+    if r.base.violations_total > 0 {
         std::process::exit(1);
     }
     Ok(())

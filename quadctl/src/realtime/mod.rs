@@ -12,7 +12,7 @@ pub mod setup;
 pub mod supervisor;
 pub mod timing;
 
-pub use supervisor::{run, RunOutcome};
+pub use supervisor::{run, run_with, ChildView, HookAction, RunOutcome, SuperviseHook};
 
 use anyhow::{bail, Result};
 use plant_sim::Scenario;
@@ -34,6 +34,9 @@ pub struct RunOptions {
     pub cpu: Option<usize>,
     pub require_rt: bool,
     pub inject_overrun_every: u64,
+    /// Controller overruns while the scenario time is in START+LEN (s), each cycle ending MS
+    /// ms past the next boundary (0 = a tenth of the period): (START, LEN, MS), at most 8.
+    pub overrun_windows: Vec<(f64, f64, f64)>,
     pub escalate_after: u32,
     /// `warn` or `failsafe`.
     pub escalation: String,
@@ -64,6 +67,7 @@ impl RunOptions {
             cpu: Some(rt_controller::rt::config::online_cpus().saturating_sub(1)),
             require_rt: false,
             inject_overrun_every: 0,
+            overrun_windows: Vec::new(),
             escalate_after: 3,
             escalation: "failsafe".into(),
             deadline_fraction: 0.5,
@@ -93,6 +97,17 @@ impl RunOptions {
             if c >= n {
                 bail!("--cpu = {c}: no such CPU online (allowed: 0..={})", n - 1);
             }
+        }
+        if self.overrun_windows.len() > rt_controller::rt::overrun::MAX_WINDOWS {
+            bail!(
+                "overrun windows: {} given (allowed: at most {})",
+                self.overrun_windows.len(),
+                rt_controller::rt::overrun::MAX_WINDOWS
+            );
+        }
+        for (a, l, ms) in &self.overrun_windows {
+            rt_controller::process::parse_overrun_window(&format!("{a}+{l}+{ms}"))
+                .map_err(anyhow::Error::msg)?;
         }
         if self.escalate_after == 0 {
             bail!("--escalate-after = 0: out of range (allowed: >= 1)");

@@ -90,6 +90,9 @@ pub struct Recorder {
     sensors: SensorProfile,
     run_id: u64,
     pub samples: Vec<Sample>,
+    /// When set, every recorded sample goes here with its telemetry instead of `samples`
+    /// (a soak drains it each tick, so the recorder does not grow).
+    pub tap: Option<Vec<(Sample, ControllerTelemetry)>>,
     pub stats: RecorderStats,
     pub events: Vec<Event>,
     pub diverged_at: Option<f64>,
@@ -150,6 +153,7 @@ impl Recorder {
             sensors,
             run_id,
             samples: Vec::with_capacity((duration_s * 100.0) as usize + 16),
+            tap: None,
             stats: RecorderStats::default(),
             events: Vec::new(),
             diverged_at: None,
@@ -314,7 +318,10 @@ impl Recorder {
         }
         let row = csv_row(&sample, tel, truth.t);
         writeln!(self.csv, "{}", row.join(","))?;
-        self.samples.push(sample);
+        match &mut self.tap {
+            Some(tap) => tap.push((sample, *tel)),
+            None => self.samples.push(sample),
+        }
         Ok(())
     }
 

@@ -143,8 +143,49 @@ fn find_bins(opts: &RunOptions) -> Result<PathBuf> {
     Ok(dir)
 }
 
+/// What a [`SuperviseHook`] sees of a child at a tick.
+#[derive(Debug, Clone, Copy)]
+pub struct ChildView {
+    pub name: &'static str,
+    pub kind: ProcessKind,
+    /// None while it is dead and waiting for its restart.
+    pub pid: Option<i32>,
+    /// Which start of it is running (0 = first).
+    pub instance: u64,
+}
+
+/// What a hook asks the supervisor to do after a tick.
+#[derive(Debug, Clone, Default)]
+pub struct HookAction {
+    /// Signals to send: (child name, signal).
+    pub signals: Vec<(&'static str, i32)>,
+    /// End the run now (as at its end: stop, reports).
+    pub stop: bool,
+}
+
+/// Something that rides along a real-time run (the real-time soak): called at every
+/// supervisor tick (10 ms, SCHED_OTHER) after the recorder has been polled and dead children
+/// handled.
+pub trait SuperviseHook {
+    fn tick(
+        &mut self,
+        scenario_t: f64,
+        recorder: &mut Recorder,
+        children: &[ChildView],
+    ) -> Result<HookAction>;
+}
+
 /// One real-time run, start to end.
 pub fn run(opts: &RunOptions) -> Result<RunOutcome> {
+    run_inner(opts, None)
+}
+
+/// A real-time run with a hook called at every supervisor tick.
+pub fn run_with(opts: &RunOptions, hook: &mut dyn SuperviseHook) -> Result<RunOutcome> {
+    run_inner(opts, Some(hook))
+}
+
+fn run_inner(opts: &RunOptions, hook: Option<&mut dyn SuperviseHook>) -> Result<RunOutcome> {
     opts.validate()?;
     let bins = find_bins(opts)?;
     // Files of the run (data, reports, iceoryx2) are for this user only.
@@ -182,7 +223,7 @@ pub fn run(opts: &RunOptions) -> Result<RunOutcome> {
         },
     )?;
     let env = RunEnv::new(run_id, &prefix, &root)?;
-    let result = supervise(opts, &bins, &env, &out, &started, &signal);
+    let result = supervise(opts, &bins, &env, &out, &started, &signal, hook);
     // Whatever happened: every file of the run goes.
     if let Ok(cfg) = env.config(Role::Supervisor) {
         cleanup_dead_nodes(&cfg);
@@ -199,6 +240,7 @@ fn supervise(
     out: &Path,
     started: &Instant,
     signal: &Arc<AtomicUsize>,
+    mut hook: Option<&mut dyn SuperviseHook>,
 ) -> Result<RunOutcome> {
     let sc = &opts.scenario;
     let scenario_path = out.join("scenario.toml");
@@ -291,6 +333,10 @@ fn supervise(
         "--deadline-fraction".into(),
         opts.deadline_fraction.to_string().into(),
     ]);
+    for (a, l, ms) in &opts.overrun_windows {
+        ctrl_args.push("--inject-overrun-window".into());
+        ctrl_args.push(format!("{a}+{l}+{ms}").into());
+    }
     let mk = |name: &'static str, kind, args| ChildProc {
         name,
         kind,
@@ -383,6 +429,31 @@ fn supervise(
                     Some(scenario_t.max(0.0)),
                     format!("{} restarted (instance {})", c.name, c.instance),
                 );
+            }
+        }
+        if let Some(h) = hook.as_deref_mut() {
+            let views: Vec<ChildView> = children
+                .iter()
+                .map(|c| ChildView {
+                    name: c.name,
+                    kind: c.kind,
+                    pid: c.pid(),
+                    instance: c.instance,
+                })
+                .collect();
+            let action = h.tick(scenario_t, &mut recorder, &views)?;
+            for (name, sig) in action.signals {
+                if let Some(c) = children.iter().find(|c| c.name == name) {
+                    c.signal(sig);
+                    recorder.event(
+                        Some(scenario_t.max(0.0)),
+                        format!("{name}: signal {sig} sent (fault injection)"),
+                    );
+                }
+            }
+            if action.stop {
+                recorder.event(Some(recorder.newest_t), "stopped by the soak");
+                break;
             }
         }
         if died {

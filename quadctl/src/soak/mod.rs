@@ -5,6 +5,7 @@
 pub mod config;
 pub mod monitor;
 pub mod proc_stats;
+pub mod realtime;
 pub mod writer;
 
 pub use config::{

@@ -265,6 +265,18 @@ impl SoakMonitor {
         });
     }
 
+    /// Adds a window in which failsafes are expected (the real-time soak adds them as it
+    /// sees host stalls and process faults happen).
+    pub fn expect_window(&mut self, start: f64, end: f64, why: String) {
+        self.expected.push((start, end, why));
+    }
+
+    /// Records a violation found outside `observe` (the real-time soak's fault verdicts,
+    /// leak checks).
+    pub fn record_violation(&mut self, t: f64, kind: &'static str, detail: String) {
+        self.violate(t, kind, detail);
+    }
+
     pub fn violations(&self) -> &[Violation] {
         &self.violations
     }

@@ -85,6 +85,26 @@ impl SoakWriter {
         self.report(report)
     }
 
+    /// As [`Self::window`] for a report of another shape (the real-time soak's): appends
+    /// `line` to the windows, flushes, and rewrites `soak.json` / `soak.md`.
+    pub fn window_as(
+        &mut self,
+        line: &impl serde::Serialize,
+        json: &impl serde::Serialize,
+        md: &str,
+    ) -> Result<()> {
+        self.csv.write_all(&self.rows)?;
+        self.csv.sync_data()?;
+        self.rows.clear();
+        let mut l = serde_json::to_vec(line)?;
+        l.push(b'\n');
+        self.windows.write_all(&l)?;
+        self.windows.sync_data()?;
+        write_atomic(&self.dir, "soak.json", &serde_json::to_vec_pretty(json)?)?;
+        write_atomic(&self.dir, "soak.md", md.as_bytes())?;
+        Ok(())
+    }
+
     pub fn report(&mut self, report: &SoakReport) -> Result<()> {
         write_atomic(&self.dir, "soak.json", &serde_json::to_vec_pretty(report)?)?;
         write_atomic(&self.dir, "soak.md", markdown(report).as_bytes())?;

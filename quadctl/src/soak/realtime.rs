@@ -1,0 +1,1191 @@
+//! The real-time soak: `quadctl run`'s supervisor (plant-sim, sensors and rt-controller over
+//! iceoryx2, restarts) flies the looped mission for `--duration` while a
+//! [`SuperviseHook`] feeds every recorded sample to the [`SoakMonitor`] invariants, carries
+//! out the process faults of the schedule (`kill`: SIGKILL; `stop`: SIGSTOP, SIGCONT after
+//! the duration; `overrun`: controller overrun windows passed at start), judges each
+//! fault's reaction, and writes one window every `window_s` (flushed: a kill -9 of quadctl
+//! loses at most the window in progress).
+//!
+//! Every time criterion is judged on the controller's own clock (the scenario time of its
+//! cycles), not on when the supervisor saw something: a host stall delays the evidence, not
+//! the verdict. A failsafe whose entry cycle (or one of the 5 before it) was more than one
+//! period late, or that follows a skipped cycle, is put down to a host stall (counted, not a
+//! violation) — the task judges freshness on the cycle's time, so a stall looks exactly so.
+
+use super::config::{self, ReactionLimits, SoakConfig};
+use super::monitor::{SoakMonitor, SoakReport, WindowReport};
+use super::{proc_stats, writer, RECOVERY_S};
+use crate::lockstep::Sample;
+use crate::realtime::recorder::Recorder;
+use crate::realtime::{self, ChildView, HookAction, RunOptions, SuperviseHook};
+use anyhow::Result;
+use hdrhistogram::Histogram;
+use msgs::{ControllerTelemetry, FailsafeReason, HealthStats, ProcessKind};
+use plant_sim::Scenario;
+use sensors::faults::{Fault, FaultKind, Target};
+use sensors::SensorProfile;
+use serde::Serialize;
+use serde_json::Value;
+use std::collections::{BTreeMap, VecDeque};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// Windows after a process's start before its RSS/fds are the leak baseline.
+pub const WARMUP_WINDOWS: usize = 2;
+/// RSS growth after warm-up that counts as a leak (KiB).
+pub const RSS_LEAK_KIB: i64 = 1024;
+/// A killed process must be back and the failsafe left within this long after the kill
+/// (restart delay + start-up + estimator re-initialization + recovery cycles), s.
+pub const KILL_RECOVERY_S: f64 = 10.0;
+/// After a stop or an overrun the evidence (health, telemetry) is collected this long, s.
+const EVIDENCE_S: f64 = 3.0;
+
+/// One check of a fault's reaction: None while it cannot be decided yet.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct Check {
+    pub what: String,
+    pub ok: Option<bool>,
+    pub detail: String,
+}
+
+impl Check {
+    fn new(what: impl Into<String>) -> Self {
+        Self {
+            what: what.into(),
+            ok: None,
+            detail: String::new(),
+        }
+    }
+    fn set(&mut self, ok: bool, detail: impl Into<String>) {
+        self.ok = Some(ok);
+        self.detail = detail.into();
+    }
+}
+
+/// A process fault, carried out and judged.
+#[derive(Debug, Clone, Serialize)]
+pub struct ProcessFaultOutcome {
+    pub fault: String,
+    pub target: String,
+    pub kind: String,
+    pub scheduled_at: f64,
+    /// Scenario time the signal was sent (kill, stop) or the overrun window opened.
+    pub injected_at: Option<f64>,
+    /// SIGCONT sent (stop) or the overrun window closed.
+    pub ended_at: Option<f64>,
+    pub expected: String,
+    pub checks: Vec<Check>,
+    /// Every check decided and passed.
+    pub ok: bool,
+}
+
+#[derive(Debug, Clone, Copy, Default, Serialize, PartialEq)]
+pub struct LatencyPercentiles {
+    pub p50_us: f64,
+    pub p99_us: f64,
+    pub p999_us: f64,
+    pub max_us: f64,
+}
+
+/// Resources of one process at the end of a window.
+#[derive(Debug, Clone, Copy, Serialize, PartialEq)]
+pub struct ProcWindow {
+    pub pid: Option<i32>,
+    pub instance: u64,
+    pub rss_kib: Option<u64>,
+    pub open_fds: Option<u64>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct RtWindow {
+    #[serde(flatten)]
+    pub base: WindowReport,
+    /// Controller cycles (health counters) and telemetry samples recorded.
+    pub cycles: u64,
+    pub deadline_misses: u64,
+    pub overruns: u64,
+    pub skipped_periods: u64,
+    /// Sequence gaps on each process's inputs, and on the recorder's subscriptions.
+    pub seq_gaps: BTreeMap<String, u64>,
+    /// Controller wake-up lateness (from its telemetry).
+    pub lateness: LatencyPercentiles,
+    pub stall_failsafes: usize,
+    pub processes: BTreeMap<String, ProcWindow>,
+    pub restarts: u64,
+}
+
+/// RSS and fd growth of one process instance after its warm-up.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct LeakCheck {
+    pub process: String,
+    pub pid: i32,
+    pub windows: usize,
+    pub rss_kib_baseline: Option<u64>,
+    pub rss_kib_last: Option<u64>,
+    pub rss_growth_kib: Option<i64>,
+    pub fds_baseline: Option<u64>,
+    pub fds_last: Option<u64>,
+    pub fd_growth: Option<i64>,
+    /// None: too short to judge (fewer than warm-up + 1 windows).
+    pub ok: Option<bool>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct RtSoakReport {
+    #[serde(flatten)]
+    pub base: SoakReport,
+    pub sensors: String,
+    pub lateness: LatencyPercentiles,
+    pub deadline_misses: u64,
+    pub overruns: u64,
+    pub skipped_periods: u64,
+    pub seq_gaps: BTreeMap<String, u64>,
+    pub restarts: BTreeMap<String, u64>,
+    pub process_faults: Vec<ProcessFaultOutcome>,
+    /// Failsafe entries put down to a host stall (controller late), and when.
+    pub stall_failsafes: Vec<f64>,
+    /// Stale-command actions of the plant (run-wide; those of a controller stop are in its
+    /// verdict).
+    pub plant_stale_commands: u64,
+    pub leaks: Vec<LeakCheck>,
+    /// From timing.json at the end (None while running or when the run failed).
+    pub host_steal_fraction: Option<f64>,
+    pub error: Option<String>,
+}
+
+struct PendingFault {
+    f: Fault,
+    out: ProcessFaultOutcome,
+    /// Controller health when injected (stop / overrun evidence).
+    health_before: Option<HealthStats>,
+    instance_before: u64,
+    /// First failsafe at or after the injection (controller time).
+    failsafe_at: Option<f64>,
+    failsafe_left_at: Option<f64>,
+    /// A cycle ran past the failsafe deadline without it.
+    missed_deadline_at: Option<f64>,
+    escalation_at: Option<f64>,
+    resumed_at: Option<f64>,
+    /// |position − χ1| of the first sample at or after the recovery deadline.
+    tracking_at_recovery: Option<(f64, f64)>,
+    evidence_done: bool,
+}
+
+#[derive(Default, Clone, Copy)]
+struct Counter {
+    instance: u64,
+    value: u64,
+}
+
+impl Counter {
+    /// Increase since the last call; a new instance counts from 0.
+    fn delta(&mut self, instance: u64, value: u64) -> u64 {
+        let d = if instance == self.instance {
+            value.saturating_sub(self.value)
+        } else {
+            value
+        };
+        *self = Counter { instance, value };
+        d
+    }
+}
+
+fn histogram() -> Histogram<u64> {
+    Histogram::new_with_bounds(1, 60_000_000_000, 3).expect("static histogram bounds are valid")
+}
+
+fn lat_of(h: &Histogram<u64>) -> LatencyPercentiles {
+    if h.is_empty() {
+        return LatencyPercentiles::default();
+    }
+    let us = |v: u64| v as f64 / 1e3;
+    LatencyPercentiles {
+        p50_us: us(h.value_at_quantile(0.5)),
+        p99_us: us(h.value_at_quantile(0.99)),
+        p999_us: us(h.value_at_quantile(0.999)),
+        max_us: us(h.max()),
+    }
+}
+
+fn kind_name(k: u8) -> &'static str {
+    match ProcessKind::from_u8(k) {
+        Some(ProcessKind::Plant) => "plant-sim",
+        Some(ProcessKind::Sensors) => "sensors",
+        Some(ProcessKind::Controller) => "rt-controller",
+        _ => "other",
+    }
+}
+
+fn child_name(t: Target) -> Option<&'static str> {
+    match t {
+        Target::Sensors => Some("sensors"),
+        Target::Controller => Some("rt-controller"),
+        Target::PlantSim => Some("plant-sim"),
+        _ => None,
+    }
+}
+
+/// RSS (KiB) and open fds at the end of a window.
+type Resources = (Option<u64>, Option<u64>);
+type Progress = Box<dyn FnMut(&RtWindow, &RtSoakReport)>;
+
+pub struct RtSoak {
+    cfg: SoakConfig,
+    scenario_name: String,
+    sensors: SensorProfile,
+    out: PathBuf,
+    period: f64,
+    restart_delay_s: f64,
+    monitor: SoakMonitor,
+    writer: Option<writer::SoakWriter>,
+    decimate: u64,
+    faults: Vec<PendingFault>,
+    /// SIGCONT due: (fault index, scenario time).
+    conts: Vec<(usize, f64)>,
+    recent: VecDeque<(f64, u64)>,
+    prev_failsafe: bool,
+    w_lat: Histogram<u64>,
+    all_lat: Histogram<u64>,
+    w_stalls: usize,
+    stalls: Vec<f64>,
+    counters: BTreeMap<(u8, &'static str), Counter>,
+    totals: BTreeMap<&'static str, u64>,
+    gaps_total: BTreeMap<String, u64>,
+    w_gaps: BTreeMap<String, u64>,
+    topic_prev: BTreeMap<String, u64>,
+    w_cycles: u64,
+    children: Vec<ChildView>,
+    /// Per (name, pid): window index first seen and the resources at the end of each window.
+    resources: BTreeMap<(String, i32), (usize, Vec<Resources>)>,
+    started: Instant,
+    progress: Progress,
+    last_report: Option<RtSoakReport>,
+    stop_requested: bool,
+    finishing: bool,
+    /// The newest controller health seen (for the verdicts decided after the run).
+    last_ctrl_health: Option<HealthStats>,
+    error: Option<String>,
+    steal: Option<f64>,
+    plant_stale: u64,
+}
+
+impl RtSoak {
+    fn new(cfg: &SoakConfig, scenario: &Scenario, opts: &RunOptions, progress: Progress) -> Self {
+        let period = 1.0 / scenario.controller.rate_hz;
+        let gps = scenario.sensors.gps_config();
+        let limits = ReactionLimits {
+            gps_timeout: scenario.estimator.gps_timeout_s,
+            gps_max_gap: gps.period_s + gps.jitter_s,
+            gps_latency: gps.latency_s,
+            control_period: period,
+        };
+        let truth = scenario.sensors.profile == SensorProfile::Truth;
+        // Sampled truth has no GPS: outages do not reach the controller.
+        let outages: &[(f64, f64)] = if truth { &[] } else { &cfg.gps_outages };
+        let mut expected: Vec<(f64, f64, String)> = cfg
+            .expected_windows(RECOVERY_S, &limits)
+            .into_iter()
+            .filter(|w| !truth || !w.2.starts_with("gps outage"))
+            .collect();
+        let restart_delay_s = opts.restart_delay_ms as f64 / 1e3;
+        for f in &cfg.faults.faults {
+            let end = match f.kind {
+                FaultKind::Kill => f.t + restart_delay_s + KILL_RECOVERY_S,
+                _ => f.t + f.duration + RECOVERY_S,
+            };
+            expected.push((f.t, end, config::describe(f)));
+        }
+        let mut monitor = SoakMonitor::new(cfg.window_s, cfg.error_bound_m, expected, outages);
+        // The fix times are not seen in real time: the last fix before an outage is stamped
+        // at its start at the latest, so the position must be invalid by start + timeout +
+        // one period (controller time).
+        let mut starts: Vec<f64> = outages.iter().map(|o| o.0).collect();
+        starts.sort_by(f64::total_cmp);
+        for a in starts {
+            monitor.note_fix(a - 1e-9, limits.gps_timeout, period);
+        }
+        let faults = cfg
+            .faults
+            .faults
+            .iter()
+            .map(|f| PendingFault {
+                f: *f,
+                out: outcome_of(f, opts, scenario, period),
+                health_before: None,
+                instance_before: 0,
+                failsafe_at: None,
+                failsafe_left_at: None,
+                missed_deadline_at: None,
+                escalation_at: None,
+                resumed_at: None,
+                tracking_at_recovery: None,
+                evidence_done: false,
+            })
+            .collect();
+        Self {
+            cfg: cfg.clone(),
+            scenario_name: scenario.name.clone(),
+            sensors: scenario.sensors.profile,
+            out: opts.out_dir.clone(),
+            period,
+            restart_delay_s,
+            monitor,
+            writer: None,
+            decimate: (scenario.controller.rate_hz / 10.0).round().max(1.0) as u64,
+            faults,
+            conts: Vec::new(),
+            recent: VecDeque::with_capacity(8),
+            prev_failsafe: false,
+            w_lat: histogram(),
+            all_lat: histogram(),
+            w_stalls: 0,
+            stalls: Vec::new(),
+            counters: BTreeMap::new(),
+            totals: BTreeMap::new(),
+            gaps_total: BTreeMap::new(),
+            w_gaps: BTreeMap::new(),
+            topic_prev: BTreeMap::new(),
+            w_cycles: 0,
+            children: Vec::new(),
+            resources: BTreeMap::new(),
+            started: Instant::now(),
+            progress,
+            last_report: None,
+            stop_requested: false,
+            finishing: false,
+            last_ctrl_health: None,
+            error: None,
+            steal: None,
+            plant_stale: 0,
+        }
+    }
+
+    fn controller_health<'a>(&self, rec: &'a Recorder) -> Option<&'a HealthStats> {
+        rec.last_health.get(&(ProcessKind::Controller as u8))
+    }
+
+    /// One recorded sample with its telemetry.
+    fn sample(&mut self, s: &Sample, tel: &ControllerTelemetry, rec: &Recorder) -> Result<()> {
+        while self.monitor.window_due(s.t) {
+            self.close_window(Some(rec))?;
+        }
+        // Stall evidence: this cycle or one of the 5 before it more than a period late, or a
+        // skipped cycle among them.
+        let period_ns = (self.period * 1e9) as u64;
+        let late = tel.lateness_ns > period_ns
+            || self.recent.iter().any(|(_, l)| *l > period_ns)
+            || self
+                .recent
+                .back()
+                .is_some_and(|(t, _)| s.t - t > 2.5 * self.period);
+        let entry = s.failsafe_trigger && !self.prev_failsafe;
+        if entry && late {
+            self.monitor.expect_window(
+                s.t - 1e-9,
+                s.t + RECOVERY_S,
+                format!(
+                    "host stall (controller {:.1} ms late)",
+                    self.recent
+                        .iter()
+                        .map(|r| r.1)
+                        .chain([tel.lateness_ns])
+                        .max()
+                        .unwrap_or(0) as f64
+                        / 1e6
+                ),
+            );
+            self.stalls.push(s.t);
+            self.w_stalls += 1;
+        }
+        self.prev_failsafe = s.failsafe_trigger;
+        if self.recent.len() == 5 {
+            self.recent.pop_front();
+        }
+        self.recent.push_back((s.t, tel.lateness_ns));
+        self.w_lat.saturating_record(tel.lateness_ns.max(1));
+        self.all_lat.saturating_record(tel.lateness_ns.max(1));
+        self.w_cycles += 1;
+        let reason = FailsafeReason::from_u8(tel.failsafe_reason).unwrap_or(FailsafeReason::None);
+        for p in &mut self.faults {
+            let Some(at) = p.out.injected_at else {
+                continue;
+            };
+            if s.t < at - 1e-9 {
+                continue;
+            }
+            if s.failsafe_trigger && p.failsafe_at.is_none() {
+                p.failsafe_at = Some(s.t);
+            }
+            if !s.failsafe_trigger && p.failsafe_at.is_some() && p.failsafe_left_at.is_none() {
+                p.failsafe_left_at = Some(s.t);
+            }
+            if reason == FailsafeReason::DeadlineEscalation && p.escalation_at.is_none() {
+                p.escalation_at = Some(s.t);
+            }
+            if let Some(end) = p.out.ended_at {
+                if s.t > end && p.resumed_at.is_none() {
+                    p.resumed_at = Some(s.t);
+                }
+            }
+            let recover_by = at + p.f.duration + self.restart_delay_s + KILL_RECOVERY_S;
+            if s.t >= recover_by && p.tracking_at_recovery.is_none() {
+                let e = s.error();
+                let track = (e[0] * e[0] + e[1] * e[1] + e[2] * e[2]).sqrt();
+                p.tracking_at_recovery = Some((s.t, track));
+            }
+            // IMU-stale deadline: kill or stop of the sensors: no cycle past it without the
+            // failsafe.
+            let deadline = at + 4.0 * self.period;
+            if p.f.target == Target::Sensors
+                && p.failsafe_at.is_none()
+                && p.missed_deadline_at.is_none()
+                && s.t > deadline
+                && !s.failsafe_trigger
+            {
+                p.missed_deadline_at = Some(s.t);
+            }
+        }
+        if self.monitor.observe(s) && self.cfg.fail_fast {
+            self.stop_requested = true;
+        }
+        if let Some(w) = &mut self.writer {
+            w.sample(s)?;
+        }
+        Ok(())
+    }
+
+    fn injection(&mut self, t: f64, rec: &Recorder) -> Vec<(&'static str, i32)> {
+        let mut sig = Vec::new();
+        let health = self.controller_health(rec).copied();
+        for (i, p) in self.faults.iter_mut().enumerate() {
+            if p.out.injected_at.is_some() || t < p.f.t {
+                continue;
+            }
+            let Some(name) = child_name(p.f.target) else {
+                continue;
+            };
+            let child = self.children.iter().find(|c| c.name == name);
+            p.instance_before = child.map_or(0, |c| c.instance);
+            p.health_before = health;
+            match p.f.kind {
+                FaultKind::Kill => sig.push((name, libc::SIGKILL)),
+                FaultKind::Stop => {
+                    sig.push((name, libc::SIGSTOP));
+                    self.conts.push((i, p.f.t + p.f.duration));
+                }
+                FaultKind::Overrun => {
+                    // Passed at start; the window is the schedule's.
+                    p.out.ended_at = Some(p.f.t + p.f.duration);
+                }
+                _ => continue,
+            }
+            p.out.injected_at = Some(t);
+        }
+        let mut keep = Vec::new();
+        for (i, at) in std::mem::take(&mut self.conts) {
+            if t >= at {
+                let p = &mut self.faults[i];
+                if let Some(name) = child_name(p.f.target) {
+                    sig.push((name, libc::SIGCONT));
+                }
+                p.out.ended_at = Some(t);
+            } else {
+                keep.push((i, at));
+            }
+        }
+        self.conts = keep;
+        sig
+    }
+
+    /// Verdicts that can be decided from what has been seen by scenario time `t`; `end` at
+    /// the end of the run (undecided checks fail then). `timing`: timing.json.
+    fn judge(&mut self, t: f64, rec: Option<&Recorder>, end: bool, timing: Option<&Value>) {
+        let period = self.period;
+        let bound = self.cfg.error_bound_m;
+        let health = rec
+            .and_then(|r| self.controller_health(r).copied())
+            .or(self.last_ctrl_health);
+        let children = self.children.clone();
+        for p in &mut self.faults {
+            let Some(at) = p.out.injected_at else {
+                if end {
+                    for c in &mut p.out.checks {
+                        if c.ok.is_none() {
+                            c.set(false, "never injected (the run ended first)");
+                        }
+                    }
+                }
+                continue;
+            };
+            let name = child_name(p.f.target).unwrap_or("?");
+            let instance = children
+                .iter()
+                .find(|c| c.name == name)
+                .map_or(0, |c| c.instance);
+            let fs_deadline = at + 4.0 * period;
+            let recover_by = at + p.f.duration + self.restart_delay_s + KILL_RECOVERY_S;
+            let evidence_by = p.out.ended_at.unwrap_or(at) + EVIDENCE_S;
+            for c in &mut p.out.checks {
+                if c.ok.is_some() {
+                    continue;
+                }
+                match c.what.as_str() {
+                    "restarted" => {
+                        if instance > p.instance_before {
+                            c.set(true, format!("instance {instance}"));
+                        } else if end || t > recover_by {
+                            c.set(false, format!("still instance {instance} at {t:.2} s"));
+                        }
+                    }
+                    "imu-stale failsafe within 3 periods" => {
+                        if let Some(m) = p.missed_deadline_at {
+                            c.set(
+                                false,
+                                format!("cycle at {m:.3} s (deadline {fs_deadline:.3}) without it"),
+                            );
+                        } else if let Some(f) = p.failsafe_at {
+                            c.set(
+                                true,
+                                format!(
+                                    "at {f:.3} s (deadline {fs_deadline:.3} s, controller time)"
+                                ),
+                            );
+                        } else if end {
+                            c.set(false, "no failsafe seen");
+                        }
+                    }
+                    "failsafe left on fresh valid data" => {
+                        if let Some(l) = p.failsafe_left_at {
+                            c.set(l <= recover_by, format!("at {l:.3} s (by {recover_by:.3})"));
+                        } else if end || t > recover_by + 1.0 {
+                            c.set(false, format!("still in failsafe at {t:.2} s"));
+                        }
+                    }
+                    "back on track" => {
+                        if let Some((ts, e)) = p.tracking_at_recovery {
+                            c.set(
+                                e < bound,
+                                format!(
+                                    "|position − χ1| = {e:.3} m at {ts:.2} s (bound {bound} m)"
+                                ),
+                            );
+                        } else if end {
+                            c.set(false, format!("no sample at or after {recover_by:.2} s"));
+                        }
+                    }
+                    "controller resumed" => {
+                        if let Some(r) = p.resumed_at {
+                            c.set(true, format!("first cycle after SIGCONT at {r:.3} s"));
+                        } else if end || t > evidence_by + 2.0 {
+                            c.set(false, "no controller cycle after SIGCONT");
+                        }
+                    }
+                    "boundaries skipped and gaps counted" if t > evidence_by || end => {
+                        if let (Some(b), Some(h)) = (p.health_before, health) {
+                            if h.instance == b.instance && h.header.stamp_ns > b.header.stamp_ns {
+                                let skipped = h.skipped_periods.saturating_sub(b.skipped_periods);
+                                let gaps = h.seq_gaps.saturating_sub(b.seq_gaps);
+                                c.set(
+                                    skipped >= 1,
+                                    format!(
+                                        "{skipped} periods skipped, {gaps} input sequence gaps"
+                                    ),
+                                );
+                            } else if end {
+                                c.set(false, "no controller health after the stop");
+                            }
+                        } else if end {
+                            c.set(false, "no controller health");
+                        }
+                    }
+                    "deadline misses counted" if t > evidence_by || end => {
+                        if let (Some(b), Some(h)) = (p.health_before, health) {
+                            let misses = if h.instance == b.instance {
+                                h.misses.saturating_sub(b.misses)
+                            } else {
+                                h.misses
+                            };
+                            if misses >= 1 || end {
+                                c.set(misses >= 1, format!("{misses} misses"));
+                            }
+                        } else if end {
+                            c.set(false, "no controller health");
+                        }
+                    }
+                    "escalation to failsafe" => {
+                        let by = p.f.t + p.f.duration + 1.0;
+                        if let Some(e) = p.escalation_at {
+                            c.set(e <= by, format!("deadline-escalation failsafe at {e:.3} s"));
+                        } else if end || t > by + 1.0 {
+                            c.set(false, "no deadline-escalation failsafe");
+                        }
+                    }
+                    "plant stale-command action while stopped" => {
+                        // Exact times from the plant's report at the end.
+                        if let Some(tm) = timing {
+                            let times: Vec<f64> = tm["processes"]["plant-sim"]["extra"]
+                                .as_array()
+                                .map(|a| {
+                                    a.iter()
+                                        .filter_map(|x| x["stale_at_s"].as_array())
+                                        .flatten()
+                                        .filter_map(Value::as_f64)
+                                        .collect()
+                                })
+                                .unwrap_or_default();
+                            let upto = p.out.ended_at.unwrap_or(at) + 0.1;
+                            let hit = times.iter().copied().find(|x| *x >= at && *x <= upto);
+                            match hit {
+                                Some(x) => c.set(true, format!("at {x:.3} s")),
+                                None => c.set(
+                                    false,
+                                    format!(
+                                        "none in [{at:.3}, {upto:.3}] (plant stale at {times:?})"
+                                    ),
+                                ),
+                            }
+                        } else if end {
+                            c.set(false, "no timing.json (run failed)");
+                        }
+                    }
+                    _ => {}
+                }
+            }
+            p.evidence_done = p.out.checks.iter().all(|c| c.ok.is_some());
+            p.out.ok = p.evidence_done && p.out.checks.iter().all(|c| c.ok == Some(true));
+        }
+    }
+
+    fn take_counters(&mut self, rec: &Recorder) -> (u64, u64, u64, u64) {
+        let mut cycles = 0;
+        let mut misses = 0;
+        let mut overruns = 0;
+        let mut skipped = 0;
+        let healths: Vec<HealthStats> = rec.last_health.values().copied().collect();
+        for h in healths {
+            let name = kind_name(h.process);
+            let mut d = |what: &'static str, v: u64| {
+                self.counters
+                    .entry((h.process, what))
+                    .or_default()
+                    .delta(h.instance, v)
+            };
+            let g = d("gaps", h.seq_gaps);
+            if h.process == ProcessKind::Controller as u8 {
+                cycles = d("cycles", h.cycles);
+                misses = d("misses", h.misses);
+                overruns = d("overruns", h.overruns);
+                skipped = d("skipped", h.skipped_periods);
+            }
+            if h.process == ProcessKind::Plant as u8 {
+                self.plant_stale += d("faults", h.faults);
+            }
+            *self.w_gaps.entry(name.to_string()).or_default() += g;
+        }
+        for (topic, st) in rec.topic_stats() {
+            let key = format!("quadctl/{topic}");
+            let prev = self.topic_prev.insert(key.clone(), st.gaps).unwrap_or(0);
+            *self.w_gaps.entry(key).or_default() += st.gaps.saturating_sub(prev);
+        }
+        (cycles, misses, overruns, skipped)
+    }
+
+    fn close_window(&mut self, rec: Option<&Recorder>) -> Result<()> {
+        let wall = self.started.elapsed().as_secs_f64();
+        let me = std::process::id();
+        let base =
+            self.monitor
+                .close_window(proc_stats::rss_kib(me), proc_stats::open_fds(me), wall);
+        let (cycles, misses, overruns, skipped) = match rec {
+            Some(r) => self.take_counters(r),
+            None => (0, 0, 0, 0),
+        };
+        for (k, v) in [
+            ("cycles", cycles),
+            ("misses", misses),
+            ("overruns", overruns),
+            ("skipped", skipped),
+        ] {
+            *self.totals.entry(k).or_default() += v;
+        }
+        let mut processes = BTreeMap::new();
+        let mut views: Vec<(String, Option<i32>, u64)> = self
+            .children
+            .iter()
+            .map(|c| (c.name.to_string(), c.pid, c.instance))
+            .collect();
+        views.push(("quadctl".into(), Some(me as i32), 0));
+        for (name, pid, instance) in views {
+            let (rss, fds) = match pid {
+                Some(p) => (
+                    proc_stats::rss_kib(p as u32),
+                    proc_stats::open_fds(p as u32),
+                ),
+                None => (None, None),
+            };
+            // The leak check uses the windows while the run is on (not the final partial
+            // one, taken after the processes have ended).
+            if let (Some(p), true, true) = (pid, rss.is_some(), rec.is_some() || !self.finishing) {
+                self.resources
+                    .entry((name.clone(), p))
+                    .or_insert_with(|| (base.index, Vec::new()))
+                    .1
+                    .push((rss, fds));
+            }
+            processes.insert(
+                name,
+                ProcWindow {
+                    pid,
+                    instance,
+                    rss_kib: rss,
+                    open_fds: fds,
+                },
+            );
+        }
+        let gaps = std::mem::take(&mut self.w_gaps);
+        for (k, v) in &gaps {
+            *self.gaps_total.entry(k.clone()).or_default() += v;
+        }
+        let w = RtWindow {
+            base,
+            cycles: if cycles > 0 { cycles } else { self.w_cycles },
+            deadline_misses: misses,
+            overruns,
+            skipped_periods: skipped,
+            seq_gaps: gaps,
+            lateness: lat_of(&self.w_lat),
+            stall_failsafes: self.w_stalls,
+            processes,
+            restarts: self.children.iter().map(|c| c.instance).sum(),
+        };
+        self.w_lat.reset();
+        self.w_stalls = 0;
+        self.w_cycles = 0;
+        let r = self.report(false);
+        if let Some(wr) = &mut self.writer {
+            wr.window_as(&w, &r, &markdown(&r))?;
+        }
+        (self.progress)(&w, &r);
+        self.last_report = Some(r);
+        Ok(())
+    }
+
+    fn leaks(&self) -> Vec<LeakCheck> {
+        self.resources
+            .iter()
+            .map(|((name, pid), (_, rs))| {
+                let judged = rs.len() > WARMUP_WINDOWS;
+                let base = rs.get(WARMUP_WINDOWS.min(rs.len().saturating_sub(1)));
+                let last = rs.last();
+                let rss_b = base.and_then(|b| b.0);
+                let rss_l = last.and_then(|l| l.0);
+                let fd_b = base.and_then(|b| b.1);
+                let fd_l = last.and_then(|l| l.1);
+                let rg = rss_b.zip(rss_l).map(|(a, b)| b as i64 - a as i64);
+                let fg = fd_b.zip(fd_l).map(|(a, b)| b as i64 - a as i64);
+                LeakCheck {
+                    process: name.clone(),
+                    pid: *pid,
+                    windows: rs.len(),
+                    rss_kib_baseline: rss_b,
+                    rss_kib_last: rss_l,
+                    rss_growth_kib: rg,
+                    fds_baseline: fd_b,
+                    fds_last: fd_l,
+                    fd_growth: fg,
+                    ok: judged
+                        .then(|| rg.is_none_or(|g| g < RSS_LEAK_KIB) && fg.is_none_or(|g| g <= 0)),
+                }
+            })
+            .collect()
+    }
+
+    fn report(&self, completed: bool) -> RtSoakReport {
+        let wall = self.started.elapsed().as_secs_f64();
+        let base = self.monitor.report(
+            &self.scenario_name,
+            "real-time",
+            self.cfg.seed,
+            self.cfg.duration_s,
+            completed,
+            wall,
+        );
+        let mut restarts = BTreeMap::new();
+        for c in &self.children {
+            restarts.insert(c.name.to_string(), c.instance);
+        }
+        let t = |k: &str| self.totals.get(k).copied().unwrap_or(0);
+        RtSoakReport {
+            base,
+            sensors: self.sensors.name().to_string(),
+            lateness: lat_of(&self.all_lat),
+            deadline_misses: t("misses"),
+            overruns: t("overruns"),
+            skipped_periods: t("skipped"),
+            seq_gaps: self.gaps_total.clone(),
+            restarts,
+            process_faults: self.faults.iter().map(|p| p.out.clone()).collect(),
+            stall_failsafes: self.stalls.clone(),
+            plant_stale_commands: self.plant_stale,
+            leaks: self.leaks(),
+            host_steal_fraction: self.steal,
+            error: self.error.clone(),
+        }
+    }
+
+    /// After the run (or its failure): the last window, the final verdicts, the leak
+    /// violations, the report.
+    fn finish(&mut self, outcome: Result<&realtime::RunOutcome, String>) -> Result<RtSoakReport> {
+        let timing = match &outcome {
+            Ok(o) => Some(o.timing.clone()),
+            Err(e) => {
+                self.error = Some(e.clone());
+                None
+            }
+        };
+        if let Some(tm) = &timing {
+            self.steal = tm["host"]["steal_fraction"].as_f64();
+        }
+        let t_end = self.cfg.duration_s;
+        self.judge(t_end, None, true, timing.as_ref());
+        for p in &self.faults {
+            for c in &p.out.checks {
+                if c.ok == Some(false) {
+                    self.monitor.record_violation(
+                        p.out.injected_at.unwrap_or(p.f.t),
+                        "fault_reaction",
+                        format!("{}: {}: {}", p.out.fault, c.what, c.detail),
+                    );
+                }
+            }
+        }
+        // Close the window in progress (partial), then judge the leaks on every window.
+        self.finishing = true;
+        self.close_window(None)?;
+        for l in self.leaks() {
+            if l.ok == Some(false) {
+                self.monitor.record_violation(
+                    t_end,
+                    "leak",
+                    format!(
+                        "{} (pid {}): RSS growth {:?} KiB (allowed < {RSS_LEAK_KIB}), fd growth {:?} (allowed 0) after {WARMUP_WINDOWS} warm-up windows",
+                        l.process, l.pid, l.rss_growth_kib, l.fd_growth
+                    ),
+                );
+            }
+        }
+        let completed = timing.is_some()
+            && !self.stop_requested
+            && timing
+                .as_ref()
+                .is_some_and(|t| t["interrupted_by_signal"].is_null());
+        let r = self.report(completed);
+        if let Some(w) = &mut self.writer {
+            write_final(&self.out, w, &r)?;
+        }
+        Ok(r)
+    }
+}
+
+fn write_final(dir: &Path, _w: &mut writer::SoakWriter, r: &RtSoakReport) -> Result<()> {
+    crate::report::write_atomic(dir, "soak.json", &serde_json::to_vec_pretty(r)?)?;
+    crate::report::write_atomic(dir, "soak.md", markdown(r).as_bytes())?;
+    Ok(())
+}
+
+fn outcome_of(f: &Fault, opts: &RunOptions, sc: &Scenario, period: f64) -> ProcessFaultOutcome {
+    let mut checks = Vec::new();
+    let mut expected = Vec::new();
+    match (f.kind, f.target) {
+        (FaultKind::Kill, t) => {
+            if t == Target::Sensors {
+                checks.push(Check::new("imu-stale failsafe within 3 periods"));
+                expected.push(format!(
+                    "IMU-stale failsafe by kill + {:.0} ms (controller time)",
+                    4.0 * period * 1e3
+                ));
+            }
+            if t == Target::Controller {
+                expected.push("the plant applies its stale-command action".into());
+            }
+            checks.push(Check::new("restarted"));
+            expected.push(format!(
+                "supervisor restart after {} ms",
+                opts.restart_delay_ms
+            ));
+            if t == Target::Sensors {
+                checks.push(Check::new("failsafe left on fresh valid data"));
+                expected.push(format!(
+                    "failsafe left within {KILL_RECOVERY_S} s of the restart"
+                ));
+            }
+            checks.push(Check::new("back on track"));
+            expected.push(format!(
+                "tracking within the error bound {KILL_RECOVERY_S} s after the restart"
+            ));
+        }
+        (FaultKind::Stop, t) => {
+            if t == Target::Controller {
+                if f.duration * 1e3 > opts.stale_command_ms {
+                    checks.push(Check::new("plant stale-command action while stopped"));
+                    expected.push(format!(
+                        "plant stale-command action ({} ms timeout, `{}`)",
+                        opts.stale_command_ms, opts.stale_action
+                    ));
+                }
+                checks.push(Check::new("controller resumed"));
+                if f.duration > 2.0 * period {
+                    checks.push(Check::new("boundaries skipped and gaps counted"));
+                }
+                expected.push("controller resumes, skipped periods and gaps counted".into());
+            }
+            if t == Target::Sensors && f.duration > 3.0 * period {
+                checks.push(Check::new("imu-stale failsafe within 3 periods"));
+                checks.push(Check::new("failsafe left on fresh valid data"));
+                expected.push("IMU-stale failsafe, left after SIGCONT".into());
+            }
+            expected.push(format!("no failsafe after {RECOVERY_S} s of recovery"));
+            checks.push(Check::new("back on track"));
+        }
+        (FaultKind::Overrun, _) => {
+            checks.push(Check::new("deadline misses counted"));
+            expected.push("deadline misses counted".into());
+            let cycles_in = f.duration / (2.0 * period);
+            if opts.escalation == "failsafe" && cycles_in >= opts.escalate_after as f64 {
+                checks.push(Check::new("escalation to failsafe"));
+                expected.push(format!(
+                    "escalation to failsafe after {} misses",
+                    opts.escalate_after
+                ));
+            }
+            checks.push(Check::new("back on track"));
+        }
+        _ => {}
+    }
+    let _ = sc;
+    ProcessFaultOutcome {
+        fault: config::describe(f),
+        target: f.target.to_string(),
+        kind: f.kind.name().to_string(),
+        scheduled_at: f.t,
+        injected_at: None,
+        ended_at: None,
+        expected: expected.join("; "),
+        checks,
+        ok: false,
+    }
+}
+
+impl SuperviseHook for RtSoak {
+    fn tick(
+        &mut self,
+        scenario_t: f64,
+        rec: &mut Recorder,
+        children: &[ChildView],
+    ) -> Result<HookAction> {
+        if self.writer.is_none() {
+            self.writer = Some(writer::SoakWriter::create(&self.out, self.decimate)?);
+            rec.tap = Some(Vec::with_capacity(256));
+            rec.samples.clear();
+        }
+        self.children = children.to_vec();
+        let tap = rec.tap.as_mut().map(std::mem::take).unwrap_or_default();
+        for (s, tel) in &tap {
+            self.sample(s, tel, rec)?;
+        }
+        if let Some(t) = rec.tap.as_mut() {
+            // Give the buffer back (no reallocation every tick).
+            let mut tap = tap;
+            tap.clear();
+            *t = tap;
+        }
+        // A window nobody closed (the controller stopped or dead): close it on the clock.
+        while scenario_t > self.monitor_window_end() + 1.0 {
+            self.close_window(Some(rec))?;
+        }
+        if let Some(h) = self.controller_health(rec) {
+            self.last_ctrl_health = Some(*h);
+        }
+        let signals = self.injection(scenario_t, rec);
+        self.judge(scenario_t, Some(rec), false, None);
+        Ok(HookAction {
+            signals,
+            stop: self.stop_requested,
+        })
+    }
+}
+
+impl RtSoak {
+    fn monitor_window_end(&self) -> f64 {
+        let n = self.last_report.as_ref().map_or(0, |r| r.base.windows);
+        (n as f64 + 1.0) * self.cfg.window_s
+    }
+}
+
+/// The real-time soak: `opts` (from `quadctl soak`'s flags) with the soak's scenario.
+pub fn run_realtime(
+    cfg: &SoakConfig,
+    mut opts: RunOptions,
+    progress: impl FnMut(&RtWindow, &RtSoakReport) + 'static,
+) -> Result<RtSoakReport> {
+    if let Some(f) = cfg
+        .faults
+        .faults
+        .iter()
+        .find(|f| matches!(f.target, Target::Gps | Target::Imu))
+    {
+        anyhow::bail!(
+            "fault `{}` on `{}` at {} s: the real-time sensors process does not inject sensor faults yet (allowed in a real-time soak: kill, stop, overrun of sensors, rt-controller, plant-sim); use --lockstep",
+            f.kind.name(),
+            f.target,
+            f.t
+        );
+    }
+    opts.overrun_windows = cfg
+        .faults
+        .faults
+        .iter()
+        .filter(|f| f.kind == FaultKind::Overrun)
+        .map(|f| (f.t, f.duration, f.value))
+        .collect();
+    let sc = opts.scenario.clone();
+    let mut soak = RtSoak::new(cfg, &sc, &opts, Box::new(progress));
+    let res = realtime::run_with(&opts, &mut soak);
+    let r = soak.finish(res.as_ref().map_err(|e| format!("{e:#}")))?;
+    // Nothing is lost: the report is on disk before the error goes up.
+    res?;
+    Ok(r)
+}
+
+pub fn markdown(r: &RtSoakReport) -> String {
+    let mut out = super::writer::markdown(&r.base);
+    out += &format!(
+        "\nSensors `{}`. Controller lateness p50/p99/p99.9/max: {:.0}/{:.0}/{:.0}/{:.0} µs. Deadline misses {}, overruns {}, skipped periods {}. Plant stale-command actions {}. Failsafes put down to host stalls: {}{}.\n\n",
+        r.sensors,
+        r.lateness.p50_us,
+        r.lateness.p99_us,
+        r.lateness.p999_us,
+        r.lateness.max_us,
+        r.deadline_misses,
+        r.overruns,
+        r.skipped_periods,
+        r.plant_stale_commands,
+        r.stall_failsafes.len(),
+        r.host_steal_fraction
+            .map(|s| format!(" (host steal {:.2} %)", s * 100.0))
+            .unwrap_or_default()
+    );
+    out += "Sequence gaps: ";
+    out += &r
+        .seq_gaps
+        .iter()
+        .map(|(k, v)| format!("{k} {v}"))
+        .collect::<Vec<_>>()
+        .join(", ");
+    out += ". Restarts: ";
+    out += &r
+        .restarts
+        .iter()
+        .map(|(k, v)| format!("{k} {v}"))
+        .collect::<Vec<_>>()
+        .join(", ");
+    out += ".\n\n";
+    if !r.process_faults.is_empty() {
+        out += "| process fault | injected at | expected | checks | ok |\n|---|---|---|---|---|\n";
+        for f in &r.process_faults {
+            let checks: Vec<String> = f
+                .checks
+                .iter()
+                .map(|c| {
+                    format!(
+                        "{}: {} ({})",
+                        c.what,
+                        match c.ok {
+                            Some(true) => "yes",
+                            Some(false) => "NO",
+                            None => "pending",
+                        },
+                        c.detail
+                    )
+                })
+                .collect();
+            out += &format!(
+                "| {} | {} | {} | {} | {} |\n",
+                f.fault,
+                f.injected_at.map_or("—".into(), |t| format!("{t:.3}")),
+                f.expected,
+                checks.join("<br>"),
+                if f.ok { "yes" } else { "NO" }
+            );
+        }
+        out += "\n";
+    }
+    if !r.leaks.is_empty() {
+        out += "| process (pid) | windows | RSS after warm-up → last (KiB) | growth | fds | fd growth | ok |\n|---|---|---|---|---|---|---|\n";
+        for l in &r.leaks {
+            out += &format!(
+                "| {} ({}) | {} | {:?} → {:?} | {:?} | {:?} → {:?} | {:?} | {} |\n",
+                l.process,
+                l.pid,
+                l.windows,
+                l.rss_kib_baseline,
+                l.rss_kib_last,
+                l.rss_growth_kib,
+                l.fds_baseline,
+                l.fds_last,
+                l.fd_growth,
+                match l.ok {
+                    Some(true) => "yes",
+                    Some(false) => "NO",
+                    None => "too short",
+                }
+            );
+        }
+    }
+    if let Some(e) = &r.error {
+        out += &format!("\nThe run failed: {e}\n");
+    }
+    out
+}
+
+/// The progress line (one per window).
+pub fn progress_line(w: &RtWindow, r: &RtSoakReport, duration: f64) -> String {
+    let gaps: u64 = r.seq_gaps.values().sum();
+    format!(
+        "\r{:>6.0}/{:.0} s, {} cycles, {} misses, {} gaps, worst |e| {:.3} m, failsafes {} ({} unexpected), violations {}   ",
+        w.base.t_end,
+        duration,
+        r.base.cycles,
+        r.deadline_misses,
+        gaps,
+        r.base.tracking.max,
+        r.base.failsafe_entries.len(),
+        r.base.unexpected_failsafes,
+        r.base.violations_total
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn counters_take_deltas_and_a_restart_counts_from_zero() {
+        let mut c = Counter::default();
+        assert_eq!(c.delta(0, 10), 10);
+        assert_eq!(c.delta(0, 15), 5);
+        assert_eq!(c.delta(0, 15), 0);
+        // Instance 1 (restarted): its counters start again at 0.
+        assert_eq!(c.delta(1, 3), 3);
+        assert_eq!(c.delta(1, 7), 4);
+    }
+
+    #[test]
+    fn checks_stay_pending_until_decided() {
+        let mut c = Check::new("restarted");
+        assert_eq!(c.ok, None);
+        c.set(false, "still instance 0");
+        assert_eq!(c.ok, Some(false));
+        assert!(c.detail.contains("instance 0"));
+    }
+}
