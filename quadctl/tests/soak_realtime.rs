@@ -155,6 +155,22 @@ fn sixty_second_realtime_soak_every_process_fault_detected_and_recovered() {
     let o = run(&soak_args(d.path(), &out, FAULTS, "truth", "60s"));
     let r = report(&out);
     eprintln!("{}", text(&o));
+    // A vehicle lost right after a host stall is a known controller defect (it leaves the
+    // failsafe after a stall and the ADRC law diverges, see docs/soak.md): say so plainly.
+    if let Some(v) = r["violations"]
+        .as_array()
+        .and_then(|v| v.iter().find(|v| v["kind"] == "tracking"))
+    {
+        let t = v["t"].as_f64().unwrap_or(0.0);
+        let stall = r["stall_failsafes"].as_array().and_then(|s| {
+            s.iter()
+                .filter_map(Value::as_f64)
+                .find(|s| *s <= t && t - s < 5.0)
+        });
+        if let Some(s) = stall {
+            panic!("vehicle lost after the host stall at {s:.2} s (tracking violation at {t:.2} s): known controller defect, not the soak: {v}");
+        }
+    }
     assert_eq!(r["mode"], "real-time");
     assert_eq!(r["completed"], true, "{}", text(&o));
     assert_eq!(r["non_finite_samples"], 0);
