@@ -441,7 +441,11 @@ mod widen_tests {
             if k == 310 {
                 // The first fix, well off the bridged estimate: accepted (the gate opened), and
                 // the update keeps P positive definite.
-                let v = o.correct(3.1, &Vector3::new(0.3, 0.0, 0.0), &Vector3::new(0.8, 0.0, 0.0));
+                let v = o.correct(
+                    3.1,
+                    &Vector3::new(0.3, 0.0, 0.0),
+                    &Vector3::new(0.8, 0.0, 0.0),
+                );
                 assert_eq!(v, GpsVerdict::Accepted);
             }
             for i in 0..3 {
