@@ -206,7 +206,7 @@ fn imu_saturated_is_rejected_goes_stale_and_enters_the_failsafe_in_time() {
 #[ignore = "known failure: no recovery after an IMU loss (docs/soak.md, lockstep task mode)"]
 fn imu_faults_are_left_and_tracking_comes_back() {
     for kind in [FaultKind::Nan, FaultKind::Stuck, FaultKind::Saturated] {
-        for duration in [0.5] {
+        for duration in IMU_FAULT_S.into_iter().filter(|d| *d <= 0.5) {
             let (samples, sim, limits, fault) = fault_run(Target::Imu, kind, 30.0, duration);
             let cfg = sim.task_config().expect("task").clone();
             let end = fault.t + fault.duration;
