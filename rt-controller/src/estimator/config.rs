@@ -34,9 +34,9 @@ pub struct EstimatorConfig {
     /// ... and never move the output faster than this (m/s for position, m/s² for velocity).
     pub spread_max_position_rate: f64,
     pub spread_max_velocity_rate: f64,
-    /// Acceleration the vehicle may have had, unseen, during an IMU outage, as white noise
-    /// density (m/s²/√Hz): the observer's uncertainty grows by it across the outage (σ_v =
-    /// q·√gap), so fixes after it pass the gate.
+    /// Acceleration the vehicle may have had, unseen, during an IMU outage (m/s², 1σ,
+    /// constant over the gap): the observer's uncertainty grows by it across the outage
+    /// (σ_v = a·gap), so fixes after it pass the gate.
     pub outage_accel_std: f64,
 }
 

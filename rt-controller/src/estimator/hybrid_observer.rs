@@ -149,24 +149,22 @@ impl HybridObserver {
     }
 
     /// Widens the position/velocity uncertainty after an IMU outage of `gap` seconds during
-    /// which the vehicle had an unseen acceleration, modelled as white noise of density
-    /// `accel_density` (m/s²/√Hz): Q = q²·[[g³/3, g²/2], [g²/2, g]]. Without it the first fixes
-    /// after the outage fail the innovation gate and the estimate never comes back. (The
-    /// piecewise-constant model [[g⁴/4, g³/2], [g³/2, g²]] is rank 1: added to a small P it
-    /// leaves P nearly singular, and the next fix's update drove P negative.)
+    /// which the vehicle may have had an unseen acceleration of `accel_std` (1σ, constant over
+    /// the gap): Q = a²·[[g⁴/4, g³/2], [g³/2, g²]]. Without it the first fixes after the outage
+    /// fail the innovation gate and the estimate never comes back.
     ///
     /// The buffered states from inside the gap are widened too (by the time since its start):
     /// a latency-compensated fix is judged against the state at its stamp.
-    pub fn widen(&mut self, gap: f64, accel_density: f64) {
-        let a2 = accel_density * accel_density;
+    pub fn widen(&mut self, gap: f64, accel_std: f64) {
+        let a2 = accel_std * accel_std;
         let q = |g: f64| {
             let g = g.max(0.0);
             Matrix3::new(
-                g.powi(3) / 3.0,
-                g.powi(2) / 2.0,
+                g.powi(4) / 4.0,
+                g.powi(3) / 2.0,
                 0.0,
-                g.powi(2) / 2.0,
-                g,
+                g.powi(3) / 2.0,
+                g * g,
                 0.0,
                 0.0,
                 0.0,
@@ -293,11 +291,6 @@ impl HybridObserver {
                 },
             )
         };
-        // A fix newer than the newest state (it arrived before the IMU sample of its instant)
-        // is taken as valid at that state: the update is then applied where its gain was
-        // computed. Judging it ahead (at the stamp) and subtracting the gain of that larger
-        // covariance from the current one drove P negative once P was wide (after an outage).
-        let tv = tv.min(self.t);
         // Bring the buffered state from its own time to the stamp (less than one IMU step).
         let gap = (tv - base.t).max(0.0);
         let fg = transition(gap);
@@ -334,7 +327,11 @@ impl HybridObserver {
             let dx = k * innov[i];
             // K H P: H picks the first two rows of P.
             let khp = k * pv[i].fixed_view::<2, 3>(0, 0).into_owned();
-            let now = transition((self.t - tv).max(0.0));
+            // From the stamp to the newest state; backwards (the exact inverse transition)
+            // when the fix is newer than it (it arrived before the IMU sample of its instant):
+            // applying the stamp's update unmapped to the older, smaller covariance drove P
+            // negative once P was wide (after an outage).
+            let now = transition(self.t - tv);
             let dx_now = now * dx;
             self.x[i] += dx_now;
             self.p[i] -= now * khp * now.transpose();
