@@ -37,6 +37,11 @@ pub struct MachineInfo {
     pub build_profile: String,
     /// 1-minute load average when the bench started.
     pub loadavg_at_start: Option<f64>,
+    /// Why this process is believed to run under a user-mode instruction-set emulator
+    /// (qemu-user), or None when it runs natively as far as can be told. Under emulation
+    /// every timing is the emulator's on the host, not the target hardware's.
+    #[serde(default)]
+    pub emulated: Option<String>,
 }
 
 fn read(path: &str) -> Option<String> {
@@ -100,6 +105,56 @@ pub fn rt_throttling_text(runtime_us: Option<i64>, period_us: Option<i64>) -> St
         ),
         (Some(r), _) => format!("sched_rt_runtime_us = {r}"),
         (None, _) => "unknown (no /proc/sys/kernel/sched_rt_runtime_us)".to_string(),
+    }
+}
+
+/// Which architecture family /proc/cpuinfo describes, from its field names: `x86` (`vendor_id`,
+/// `flags`) or `arm` (`CPU implementer`, `Features`); None when it cannot tell.
+pub fn cpuinfo_family(cpuinfo: &str) -> Option<&'static str> {
+    let has = |key: &str| {
+        cpuinfo
+            .lines()
+            .any(|l| l.split_once(':').is_some_and(|(k, _)| k.trim() == key))
+    };
+    if has("vendor_id") || has("flags") {
+        Some("x86")
+    } else if has("CPU implementer") || has("Features") {
+        Some("arm")
+    } else {
+        None
+    }
+}
+
+fn arch_family(arch: &str) -> Option<&'static str> {
+    match arch {
+        "x86_64" | "x86" | "i686" | "i386" => Some("x86"),
+        "aarch64" | "arm" | "armv7l" | "armv8l" => Some("arm"),
+        _ => None,
+    }
+}
+
+/// Evidence that a process built for `build_arch` runs under a user-mode emulator: the kernel's
+/// executable of the thread (`/proc/thread-self/exe`, which qemu-user does not rewrite, unlike
+/// `/proc/self/exe`) is a `qemu-*` binary (or lies in a `qemu-*` directory), or /proc/cpuinfo
+/// (passed through from the host by qemu-user) describes another architecture family than the
+/// binary's. None: native.
+pub fn emulation_from(build_arch: &str, cpuinfo: &str, kernel_exe: Option<&str>) -> Option<String> {
+    if let Some(exe) = kernel_exe {
+        // `/usr/bin/qemu-aarch64-static`, or a wrapper such as
+        // `/usr/libexec/qemu-binfmt/aarch64-binfmt-P`.
+        if exe.split('/').any(|c| c.starts_with("qemu-")) {
+            return Some(format!(
+                "{build_arch} binary run by {exe} (qemu user-mode emulation, per \
+                 /proc/thread-self/exe)"
+            ));
+        }
+    }
+    match (arch_family(build_arch), cpuinfo_family(cpuinfo)) {
+        (Some(ours), Some(cpu)) if ours != cpu => Some(format!(
+            "{build_arch} binary on a CPU that /proc/cpuinfo describes as {cpu} (user-mode \
+             emulation, e.g. qemu-user)"
+        )),
+        _ => None,
     }
 }
 
@@ -177,6 +232,10 @@ pub fn describe() -> MachineInfo {
     let runtime = num("/proc/sys/kernel/sched_rt_runtime_us");
     let period = num("/proc/sys/kernel/sched_rt_period_us");
     let cpus_online = rt_controller::rt::config::online_cpus();
+    let kernel_exe = fs::read_link("/proc/thread-self/exe")
+        .ok()
+        .map(|p| p.display().to_string());
+    let emulated = emulation_from(std::env::consts::ARCH, &cpuinfo, kernel_exe.as_deref());
     let virtualized = if cpuinfo.is_empty() {
         None
     } else if cpuinfo.contains(" hypervisor") {
@@ -222,6 +281,7 @@ pub fn describe() -> MachineInfo {
             "release".into()
         },
         loadavg_at_start: loadavg_1m(),
+        emulated,
     }
 }
 
@@ -349,6 +409,42 @@ mod tests {
         );
         assert_eq!(cpu_model_from(pi, None), "CPU implementer 0x41, part 0xd08");
         assert_eq!(cpu_model_from("", None), "unknown");
+    }
+
+    #[test]
+    fn emulation_detection() {
+        let x86 = "processor\t: 0\nvendor_id\t: GenuineIntel\nmodel name\t: Intel(R) Xeon(R) \
+                   Processor\nflags\t\t: fpu vme hypervisor\n";
+        let pi = "processor\t: 0\nBogoMIPS\t: 108.00\nFeatures\t: fp asimd\nCPU implementer\t: \
+                  0x41\nCPU part\t: 0xd08\n";
+        assert_eq!(cpuinfo_family(x86), Some("x86"));
+        assert_eq!(cpuinfo_family(pi), Some("arm"));
+        assert_eq!(cpuinfo_family(""), None);
+        // Native: the binary's architecture matches the CPU, the executable is our own.
+        assert_eq!(
+            emulation_from("x86_64", x86, Some("/usr/bin/quadctl")),
+            None
+        );
+        assert_eq!(
+            emulation_from("aarch64", pi, Some("/opt/quad/bin/quad-bench")),
+            None
+        );
+        assert_eq!(emulation_from("aarch64", "", None), None);
+        assert_eq!(emulation_from("riscv64", x86, None), None);
+        // qemu-user on x86: the host's cpuinfo shows through, the kernel's exe is qemu.
+        let why =
+            emulation_from("aarch64", x86, Some("/usr/bin/qemu-aarch64-static")).expect("emulated");
+        assert!(why.contains("qemu-aarch64-static"), "{why}");
+        let why = emulation_from("aarch64", x86, None).expect("emulated");
+        assert!(why.contains("x86"), "{why}");
+        // A qemu that emulates /proc/cpuinfo is still caught by its executable.
+        assert!(emulation_from("aarch64", pi, Some("/usr/bin/qemu-aarch64")).is_some());
+        assert!(emulation_from(
+            "aarch64",
+            pi,
+            Some("/usr/libexec/qemu-binfmt/aarch64-binfmt-P")
+        )
+        .is_some());
     }
 
     #[test]

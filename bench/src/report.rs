@@ -260,8 +260,21 @@ impl BenchReport {
         let mut s = String::new();
         let _ = writeln!(s, "| item | value |\n|---|---|");
         let rows: Vec<(&str, String)> = vec![
-            ("CPU", m.cpu_model.clone()),
+            (
+                "CPU",
+                if m.emulated.is_some() {
+                    format!("{} (the host's, as the emulator shows it)", m.cpu_model)
+                } else {
+                    m.cpu_model.clone()
+                },
+            ),
             ("architecture", m.arch.clone()),
+            (
+                "emulation",
+                m.emulated
+                    .as_ref()
+                    .map_or("none (native)".into(), |e| format!("**yes**: {e}")),
+            ),
             (
                 "CPUs",
                 format!("{} online, allowed {:?}", m.cpus_online, m.cpus_allowed),
@@ -630,6 +643,14 @@ impl BenchReport {
              latencies in µs.\n",
             self.command, self.duration_s
         );
+        if self.machine.emulated.is_some() {
+            let _ = writeln!(
+                s,
+                "**Emulated run: the timings below are not representative of {} hardware** \
+                 (see Notes).\n",
+                self.machine.arch
+            );
+        }
         let _ = writeln!(s, "## Machine\n\n{}", self.machine_table());
         if !self.notes.is_empty() {
             let _ = writeln!(s, "## Notes\n");

@@ -63,6 +63,9 @@ pub struct Plan {
     pub ipc_period_ns: u64,
     /// Simulated (= wall) seconds of the `quadctl run` of measurement 5.
     pub run_s: f64,
+    /// Time between planning an IPC chunk's start instant and its first boundary: covers
+    /// spawning both children and their iceoryx2 set-up.
+    pub ipc_lead: Duration,
 }
 
 impl Plan {
@@ -85,6 +88,7 @@ impl Plan {
             ipc_warmup: 50,
             ipc_period_ns: 1_000_000,
             run_s: 3.0,
+            ipc_lead: IPC_LEAD,
         }
     }
 
@@ -106,6 +110,7 @@ impl Plan {
             ipc_warmup: 50,
             ipc_period_ns: 1_000_000,
             run_s: 30.0,
+            ipc_lead: IPC_LEAD,
         }
     }
 
@@ -120,7 +125,7 @@ impl Plan {
     /// Seconds of the IPC measurement, start-up included.
     pub fn ipc_s(&self) -> f64 {
         let chunk = (self.ipc_count + self.ipc_warmup) as f64 * self.ipc_period_ns as f64 * 1e-9
-            + IPC_LEAD.as_secs_f64()
+            + self.ipc_lead.as_secs_f64()
             + 0.1;
         chunk * (self.ipc_rounds * Variant::ALL.len() * Payload::ALL.len()) as f64
     }
@@ -129,6 +134,19 @@ impl Plan {
 /// Time between planning a chunk's start instant and its first boundary: covers spawning both
 /// children and their iceoryx2 set-up (4–30 ms here).
 const IPC_LEAD: Duration = Duration::from_millis(150);
+
+/// The same under a user-mode emulator, where each child needs 0.2–1 s of start-up (qemu-user
+/// translating its code) on a loaded 2-CPU host.
+const EMULATED_IPC_LEAD: Duration = Duration::from_secs(2);
+
+impl Plan {
+    /// Adapts the plan to an emulated run: only the start-up allowance grows, the measurements
+    /// keep their lengths.
+    pub fn for_emulation(mut self) -> Self {
+        self.ipc_lead = EMULATED_IPC_LEAD;
+        self
+    }
+}
 
 pub struct Outputs {
     pub report: BenchReport,
@@ -217,6 +235,8 @@ fn on_cpu<R: Send>(cpu: Option<usize>, f: impl FnOnce() -> R + Send) -> (R, Stri
 
 struct Ctx<'a> {
     cfg: &'a SuiteConfig,
+    /// Running under a user-mode emulator (see `MachineInfo::emulated`).
+    emulated: bool,
     plan: &'a Plan,
     place: Placement,
     scratch: &'a Scratch,
@@ -342,7 +362,13 @@ impl Ctx<'_> {
     }
 
     fn jitter(&mut self, condition: &str) -> JitterSection {
-        let (info, tool) = detect_cyclictest();
+        let (mut info, tool) = detect_cyclictest();
+        if self.emulated && info.available {
+            info.note.push_str(
+                ". EMULATED RUN: cyclictest is the host's native binary while our loop runs \
+                 under the emulator, so the ratios compare an emulated loop with a native one",
+            );
+        }
         let mut rates = Vec::new();
         for &(hz, cycles) in &self.plan.jitter.clone() {
             let params = LoopParams {
@@ -449,7 +475,7 @@ impl Ctx<'_> {
             period_ns: self.plan.ipc_period_ns,
             warmup: self.plan.ipc_warmup,
             count: self.plan.ipc_count,
-            start_ns: now_ns() + IPC_LEAD.as_nanos() as u64,
+            start_ns: now_ns() + self.plan.ipc_lead.as_nanos() as u64,
             priority: (!variant.busy_poll()).then_some(self.cfg.priority),
             cpu: self.place.measure_cpu,
             iox_prefix: self.scratch.iox_prefix.clone(),
@@ -868,14 +894,18 @@ pub fn run(
             cfg.priority
         )));
     }
-    let plan = if cfg.quick {
+    let machine = machine::describe();
+    let mut plan = if cfg.quick {
         Plan::quick()
     } else {
         Plan::full()
     };
-    let machine = machine::describe();
     let place = placement(&machine, cfg.measure_cpu)?;
     let mut notes = Vec::new();
+    if let Some(why) = &machine.emulated {
+        plan = plan.for_emulation();
+        notes.push(emulation_note(why, &machine.arch));
+    }
     if machine.build_profile == "debug" {
         notes.push("DEBUG BUILD: every timing below is meaningless; build with --release".into());
     }
@@ -943,6 +973,7 @@ pub fn run(
 
     let mut ctx = Ctx {
         cfg,
+        emulated: machine.emulated.is_some(),
         plan: &plan,
         place: place.clone(),
         scratch: &scratch,
@@ -1019,7 +1050,24 @@ pub fn run(
         files: hists.iter().map(|(n, _)| n.clone()).collect(),
     };
     report.targets = targets(&report);
+    if report.machine.emulated.is_some() {
+        for t in &mut report.targets {
+            t.met = None;
+            t.note = "emulated run: not comparable".into();
+        }
+    }
     Ok(Outputs { report, hists })
+}
+
+/// The first note of an emulated run.
+pub fn emulation_note(why: &str, arch: &str) -> String {
+    format!(
+        "EMULATED RUN ({why}): every timing below is the emulator's on this host, not what \
+         {arch} hardware (e.g. a Raspberry Pi) would show, and the targets are not judged. \
+         The run checks that the bench works on {arch}; the CPU model, steal time and \
+         virtualization rows describe the host. IPC start-up allowance raised to {} s",
+        EMULATED_IPC_LEAD.as_secs()
+    )
 }
 
 /// The default location of the child binary: next to the running executable.
@@ -1059,6 +1107,38 @@ mod tests {
         let p = placement(&machine(vec![0]), None).expect("place");
         assert_eq!((p.measure_cpu, p.pub_cpu), (None, None));
         assert!(placement(&machine(vec![0, 1]), Some(5)).is_err());
+    }
+
+    #[test]
+    fn emulation_only_lengthens_the_ipc_start_up() {
+        let q = Plan::quick();
+        let e = Plan::quick().for_emulation();
+        assert_eq!(q.ipc_lead, IPC_LEAD);
+        assert_eq!(e.ipc_lead, EMULATED_IPC_LEAD);
+        assert!(e.ipc_s() > q.ipc_s());
+        assert_eq!(e.jitter_s(), q.jitter_s());
+        assert_eq!(
+            (
+                e.ipc_count,
+                e.ipc_rounds,
+                e.step.passes,
+                e.lockstep_runs,
+                e.run_s
+            ),
+            (
+                q.ipc_count,
+                q.ipc_rounds,
+                q.step.passes,
+                q.lockstep_runs,
+                q.run_s
+            )
+        );
+        let n = emulation_note(
+            "aarch64 binary run by /usr/bin/qemu-aarch64-static",
+            "aarch64",
+        );
+        assert!(n.starts_with("EMULATED RUN"), "{n}");
+        assert!(n.contains("not judged"), "{n}");
     }
 
     #[test]

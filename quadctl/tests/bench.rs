@@ -216,6 +216,16 @@ fn quick_bench_produces_every_figure() {
         assert!(!get(m, k).as_str().unwrap_or("").is_empty(), "machine.{k}");
     }
     assert!(get(m, "preempt_rt").is_boolean());
+    // The tests run natively: no emulation note, no emulated-run banner.
+    assert!(
+        m["emulated"].is_null(),
+        "native run flagged: {}",
+        m["emulated"]
+    );
+    assert!(
+        !md.contains("EMULATED RUN"),
+        "native bench.md says emulated"
+    );
     assert!(get(m, "cpus_online").as_u64().unwrap_or(0) >= 1);
 
     for k in ["adrc", "fl", "plant_rk4", "clock_read"] {

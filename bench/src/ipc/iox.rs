@@ -172,6 +172,11 @@ fn subscriber<T: Stamped>(
             }
         }
         (Variant::IoxBusyPoll, _) => {
+            // Nothing is sent before `start_ns`: sleep until one period before it, so that the
+            // spinning (nice -20) does not take the CPU time the publisher needs to start —
+            // with autogroup scheduling it would starve the whole session, publisher included,
+            // which an emulated (qemu-user) publisher then cannot start in time.
+            rt_controller::rt::timer::sleep_until_ns(p.start_ns.saturating_sub(p.period_ns));
             let mut spins = 0u32;
             while !tally.done() {
                 match sub.receive().map_err(|e| iox_err("receive", e))? {
