@@ -199,11 +199,11 @@ fn imu_saturated_is_rejected_goes_stale_and_enters_the_failsafe_in_time() {
 /// Failsafe left after the fault once the data is fresh and valid, and tracking back, for a
 /// 0.5 s loss (a 2 s loss is flown blind with equal rotor forces and the paper's aerodynamic
 /// moments tumble the vehicle into the ground: physically lost, not a recovery to expect).
-/// KNOWN FAILURE (see docs/soak.md): the bridged estimate is off by ~1 m/s after the gap; the
-/// widened covariance lets the first fix in (fixed: a fix newer than the newest state drove P
-/// negative), but the following fixes are still refused and a GPS-invalid failsafe follows.
+/// What it takes (rt-controller/src/estimator): the outage widens the observer's covariance
+/// (position, velocity and bias, also on the buffered states); the held samples only coast the
+/// attitude; for 5 s after the outage persistent refusals re-open the gate and the gyro-bias
+/// integral is frozen (the large tilt error's corrections would wind it up).
 #[test]
-#[ignore = "known failure: no recovery after an IMU loss (docs/soak.md, lockstep task mode)"]
 fn imu_faults_are_left_and_tracking_comes_back() {
     for kind in [FaultKind::Nan, FaultKind::Stuck, FaultKind::Saturated] {
         for duration in IMU_FAULT_S.into_iter().filter(|d| *d <= 0.5) {

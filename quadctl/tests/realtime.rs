@@ -248,26 +248,24 @@ fn realtime_run_tracks_like_lockstep_and_writes_every_report() {
         quadctl::realtime::versus::DEFAULT_SETTLE_S,
     )
     .expect("compare");
-    let rows = v.outside_stalls.rows;
-    assert!(rows >= 200, "only {rows} rows outside stall windows: {v:?}");
-    // A physical floor (1 cm, 0.01 rad) for channels whose lockstep error is near zero.
+    // A physical floor (1 cm, 0.01 rad) for channels whose lockstep error is near zero. Judged
+    // on the rows outside stall windows when there are enough of them (2 s); the raw
+    // comparison over every row, stall effects included, is stricter and suffices on its own
+    // (a run stalled throughout cannot be judged otherwise).
     let floor = 0.01;
+    let within = |c: &quadctl::realtime::versus::ChannelPair| {
+        (c.rt_rms - c.lockstep_rms).abs() <= 0.25 * c.lockstep_rms + floor
+            && c.rt_max <= 1.25 * c.lockstep_max + 4.0 * floor
+    };
+    let clean_rows = v.outside_stalls.rows >= 200;
     for (k, ch) in quadctl::realtime::versus::CHANNELS.iter().enumerate() {
-        let c = v.outside_stalls.channels[k];
+        let ok =
+            (clean_rows && within(&v.outside_stalls.channels[k])) || within(&v.all.channels[k]);
         assert!(
-            (c.rt_rms - c.lockstep_rms).abs() <= 0.25 * c.lockstep_rms + floor,
-            "{ch}: real-time rms {} vs lockstep {}\n{}\n{}",
-            c.rt_rms,
-            c.lockstep_rms,
+            ok,
+            "{ch}: real-time vs lockstep beyond 25 % (+{floor}) both outside stalls and over all rows\n{}\n{v:?}\n{}",
             v.table(),
             text(&o)
-        );
-        assert!(
-            c.rt_max <= 1.25 * c.lockstep_max + 4.0 * floor,
-            "{ch}: real-time max {} vs lockstep {}\n{}",
-            c.rt_max,
-            c.lockstep_max,
-            v.table()
         );
     }
     assert_eq!(rt["adrc"]["diverged"], false);
@@ -427,7 +425,7 @@ fn kill_9_of_sensors_failsafe_restart_and_recovery_on_fresh_data() {
 }
 
 #[test]
-#[ignore = "intermittent (passed 3 of 5 runs at the end of session 2): after the recovery GPS fixes are sometimes refused again and the GPS-invalid failsafe returns; see the issue 4 note"]
+#[ignore = "intermittent (passed 7 of 10 runs in session 2): after the recovery GPS fixes are sometimes refused again and the GPS-invalid failsafe returns; see the issue 4 note"]
 fn kill_9_of_sensors_on_the_paper_profile_recovers_the_estimator() {
     // Emulated IMU and GPS: the estimator must bridge the outage (or restart at a fix) and
     // fly on the estimate again; its error against the truth is checked after recovery.

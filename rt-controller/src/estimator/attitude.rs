@@ -20,6 +20,7 @@ pub struct AttitudeFilter {
     /// Rotation rate the last correction applied (body frame, rad/s), for the observer's
     /// bias transfer.
     last_correction: Vector3<f64>,
+    learn_bias: bool,
 }
 
 /// Largest gyro-bias estimate the integral may reach (rad/s): a safety bound, far above any
@@ -42,7 +43,15 @@ impl AttitudeFilter {
             yaw_gain,
             bias_gain,
             last_correction: Vector3::zeros(),
+            learn_bias: true,
         }
+    }
+
+    /// Turns the gyro-bias integral on or off: after an outage the tilt error is large and
+    /// its corrections are not a bias; integrating them winds the bias up, and the tilt error
+    /// it then holds (bias / tilt gain) outlasts the outage by many seconds.
+    pub fn set_bias_learning(&mut self, on: bool) {
+        self.learn_bias = on;
     }
 
     /// Restarts at `euler`, keeping the learned gyro bias (a property of the sensor).
@@ -72,6 +81,12 @@ impl AttitudeFilter {
     /// Bias-corrected body rates.
     pub fn rates(&self, gyro: &Vector3<f64>) -> Vector3<f64> {
         gyro - self.gyro_bias
+    }
+
+    /// Integrates the bias-corrected gyro only (no correction, no bias learning).
+    pub fn coast(&mut self, dt: f64, gyro: &Vector3<f64>) {
+        self.last_correction = Vector3::zeros();
+        self.q *= UnitQuaternion::from_scaled_axis((gyro - self.gyro_bias) * dt);
     }
 
     /// One update over `dt` with the gyro, the measured specific force, the NED bias the
@@ -104,7 +119,9 @@ impl AttitudeFilter {
             e_ned[2] = self.yaw_gain * mh.cross(&rh)[2] / den;
         }
         let e_body = r.inverse() * e_ned;
-        self.gyro_bias -= e_body * (self.bias_gain * dt);
+        if self.learn_bias {
+            self.gyro_bias -= e_body * (self.bias_gain * dt);
+        }
         self.gyro_bias = self
             .gyro_bias
             .map(|b| b.clamp(-MAX_GYRO_BIAS, MAX_GYRO_BIAS));

@@ -43,7 +43,18 @@ pub struct Estimator {
     gate: SampleGate,
     last_imu: Option<ImuReading>,
     t0: f64,
+    /// Until this time the dead-reckoned state is suspect (an IMU outage was bridged on held
+    /// samples: the attitude integrated across it may be off).
+    suspect_until: f64,
+    /// Fixes refused by the innovation gate in a row.
+    gated_in_row: u32,
 }
+
+/// After an outage the estimate is suspect this long (s): persistent refusals then mean the
+/// estimate is wrong, not the receiver.
+const SUSPECT_AFTER_OUTAGE_S: f64 = 5.0;
+/// Refusals in a row that re-open the gate while the estimate is suspect.
+const REOPEN_AFTER_REFUSALS: u32 = 2;
 
 impl Estimator {
     /// Starts level at rest at `position` with heading `yaw` (pre-flight alignment). `gps_sheet`
@@ -81,6 +92,8 @@ impl Estimator {
             observer: HybridObserver::new(tune, t0, position),
             gate: SampleGate::default(),
             last_imu: None,
+            suspect_until: f64::NEG_INFINITY,
+            gated_in_row: 0,
             cfg: *cfg,
             gravity,
             t0,
@@ -114,21 +127,24 @@ impl Estimator {
         if !self.gate.accept_imu(s) {
             return false;
         }
-        self.integrate(s);
+        self.integrate(s, false);
         true
     }
 
     /// Feeds a sample held over a missing instant (bridging a short outage): the frozen rule
-    /// does not apply to the deliberate copies; every other check does.
+    /// does not apply to the deliberate copies; every other check does. The attitude only
+    /// coasts on it (no tilt/heading correction, no gyro-bias learning): corrections from
+    /// copies would teach the gyro-bias integral the outage's motion, and the tilt error it
+    /// leaves outlasts the outage.
     pub fn on_imu_held(&mut self, s: &ImuReading) -> bool {
         if !self.gate.accept_imu_held(s) {
             return false;
         }
-        self.integrate(s);
+        self.integrate(s, true);
         true
     }
 
-    fn integrate(&mut self, s: &ImuReading) {
+    fn integrate(&mut self, s: &ImuReading, held: bool) {
         let dt = match self.last_imu {
             Some(prev) => s.stamp - prev.stamp,
             None => (s.stamp - self.observer.time()).max(0.0),
@@ -136,13 +152,19 @@ impl Estimator {
         self.last_imu = Some(*s);
         let b = self.observer.bias();
         let r_old = self.attitude.quaternion().to_rotation_matrix();
-        self.attitude.update(
-            dt,
-            &s.gyro,
-            &s.accel,
-            &Vector3::new(b[0], b[1], 0.0),
-            &s.mag,
-        );
+        self.attitude
+            .set_bias_learning(s.stamp > self.suspect_until);
+        if held {
+            self.attitude.coast(dt, &s.gyro);
+        } else {
+            self.attitude.update(
+                dt,
+                &s.gyro,
+                &s.accel,
+                &Vector3::new(b[0], b[1], 0.0),
+                &s.mag,
+            );
+        }
         // The tilt correction just explained part of the horizontal bias: move it over, so the
         // modelled acceleration R̂ f_b + g e3 − b is unchanged by it.
         let moved = r_old * self.attitude.last_correction().cross(&s.accel) * dt;
@@ -161,7 +183,22 @@ impl Estimator {
         {
             return false;
         }
-        match self.observer.correct(s.stamp, &s.position, &s.velocity) {
+        let mut verdict = self.observer.correct(s.stamp, &s.position, &s.velocity);
+        if let GpsVerdict::Gated(_) = verdict {
+            self.gated_in_row = self.gated_in_row.saturating_add(1);
+            // Right after a bridged IMU outage the dead-reckoned state (its attitude above
+            // all) is what is wrong when the receiver keeps disagreeing: widen the state once
+            // more and take the fix. Outside that window the gate stands (a receiver that
+            // jumps, e.g. by 20 m, is refused and position_valid drops).
+            if s.stamp <= self.suspect_until && self.gated_in_row >= REOPEN_AFTER_REFUSALS {
+                self.observer.widen(0.5, self.cfg.outage_accel_std);
+                verdict = self.observer.correct(s.stamp, &s.position, &s.velocity);
+            }
+        }
+        if verdict == GpsVerdict::Accepted {
+            self.gated_in_row = 0;
+        }
+        match verdict {
             GpsVerdict::Accepted => true,
             GpsVerdict::Gated(_) => {
                 self.gate.gps_rejected.innovation += 1;
@@ -178,6 +215,8 @@ impl Estimator {
     /// (with held samples): widens the uncertainty by what the vehicle may have done unseen.
     pub fn bridge_outage(&mut self, gap: f64) {
         self.observer.widen(gap, self.cfg.outage_accel_std);
+        self.suspect_until = self.observer.time() + SUSPECT_AFTER_OUTAGE_S;
+        self.gated_in_row = 0;
     }
 
     /// Starts over after a long outage at a GPS fix (`fix.stamp`), heading `yaw`, level (the

@@ -175,6 +175,10 @@ impl HybridObserver {
         let now = q(gap);
         for i in 0..3 {
             self.p[i] += now;
+            // What the vehicle did unseen also shows after the outage as unexplained
+            // acceleration (the attitude bridged on held gyro samples is off): the bias state
+            // must be free to take it, and the attitude filter then moves it into tilt.
+            self.p[i][(2, 2)] += a2;
         }
         for k in 0..self.len {
             let e = &mut self.history[(self.head + k) % HISTORY];
