@@ -274,7 +274,7 @@ fn sixty_second_realtime_soak_every_process_fault_detected_and_recovered() {
 /// restart. KNOWN FAILING today (the estimator diverges after a sensors kill; the fix is in
 /// rt-controller's task/estimator, another session's work): run with `--ignored`.
 #[test]
-#[ignore = "paper sensors: the estimator does not recover from a sensors kill yet (rt-controller task/estimator fix pending)"]
+#[ignore = "paper sensors in real time: the kill is now recovered, but unexpected failsafes (GPS invalid in normal flight, t 8.4 s, 24 s, 26 s in session 2) remain; see the issue 6 note"]
 fn paper_sensors_after_a_sensors_kill() {
     let _g = serial();
     let d = tempfile::tempdir().expect("tempdir");
