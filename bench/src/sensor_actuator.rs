@@ -4,8 +4,8 @@
 //! The bench runs `quadctl run` for a few seconds (same priority and CPU as the other
 //! measurements) and reads its `timing.json`: `sensor_to_actuator.imu_to_command` (recorded by
 //! rt-controller per cycle: publish − `MotorCommand::source_stamp_ns`) and
-//! `sensor_to_actuator.imu_to_plant` (recorded by plant-sim per command received: the wake-up
-//! of the plant cycle that saw it − `source_stamp_ns`). Should a run fail or an older
+//! `sensor_to_actuator.imu_to_plant` (recorded by plant-sim per command received: its receipt
+//! − `source_stamp_ns`). Should a run fail or an older
 //! `quadctl` lack them, the slot stays `pending` with the reason and, labelled as proxies,
 //! related figures that are *not* the requested latencies.
 

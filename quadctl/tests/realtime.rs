@@ -291,12 +291,29 @@ fn realtime_run_tracks_like_lockstep_and_writes_every_report() {
     assert_eq!(rt["adrc"]["diverged"], false);
 
     let timing = json(&d.path().join("rt/timing.json"));
-    // No sequence gaps on the motor-command topic in a clean run.
+    // No sequence gaps on the motor-command topic in a clean run. A host stall as long as the
+    // plant's inbox limit (1 s: older commands are refused as stale) makes the run unclean:
+    // then every gap must be a counted stale refusal, never a silent loss.
     let motor = topic(&timing, "motor", "plant-sim");
-    assert_eq!(motor["gaps"], 0, "motor gaps in a clean run: {motor}");
-    assert_eq!(motor["lost"], 0);
     assert!(motor["received"].as_u64().unwrap_or(0) > 100, "{motor}");
-    assert_eq!(motor["rejected"], 0);
+    let longest_stall_ns = ["plant-sim", "rt-controller"]
+        .iter()
+        .map(|p| {
+            timing["processes"][p]["lateness"]["max_ns"]
+                .as_u64()
+                .unwrap_or(0)
+        })
+        .max()
+        .unwrap_or(0);
+    if longest_stall_ns < 1_000_000_000 {
+        assert_eq!(motor["gaps"], 0, "motor gaps in a clean run: {motor}");
+        assert_eq!(motor["lost"], 0);
+        assert_eq!(motor["rejected"], 0);
+    } else {
+        eprintln!("host stall of {longest_stall_ns} ns: motor gaps must all be counted: {motor}");
+        assert_eq!(motor["gaps"], motor["stale"], "{motor}");
+        assert_eq!(motor["rejected"], motor["stale"], "{motor}");
+    }
     for p in ["plant-sim", "sensors", "rt-controller"] {
         let e = &timing["processes"][p];
         for h in ["lateness", "execution"] {

@@ -67,8 +67,8 @@ struct PlantExtra {
     disarmed_cycles: u64,
     send_errors: u64,
     final_state: Vec<f64>,
-    /// Sensor sample's stamp → the command computed from it seen by the plant (the wake-up of
-    /// the plant cycle that received it), per command received (ns).
+    /// Sensor sample's stamp → the command computed from it received by the plant (read by
+    /// the plant cycle after its wake-up), per command received (ns).
     imu_to_plant: HistogramSummary,
 }
 
@@ -205,8 +205,12 @@ fn run() -> i32 {
             let now = w.woke_ns;
             while let Ok(Some(s)) = motor_sub.receive() {
                 let m = s.payload();
-                if motor.accept_fresh(m, now, 1_000_000_000).is_ok() && m.source_stamp_ns > 0 {
-                    imu_to_plant.saturating_record(now.saturating_sub(m.source_stamp_ns));
+                // Judged against the clock at receipt, not the wake-up: the controller (higher
+                // priority, same CPU) can preempt this cycle and publish a command stamped
+                // after our wake-up, which the wake-up time would call "from the future".
+                let rx = now_ns();
+                if motor.accept_fresh(m, rx, 1_000_000_000).is_ok() && m.source_stamp_ns > 0 {
+                    imu_to_plant.saturating_record(rx.saturating_sub(m.source_stamp_ns));
                 }
             }
             let t_now = steps as f64 * step_s;

@@ -192,7 +192,7 @@ pub fn sensor_to_actuator(processes: &serde_json::Map<String, Value>) -> Value {
         "imu_to_command": pick("rt-controller", "imu_to_command"),
         "imu_to_plant": pick("plant-sim", "imu_to_plant"),
         "note": "stamp of the newest sensor sample a command was computed from (the plant \
-                 state it was sampled at) to the command leaving the controller, and to the \
-                 wake-up of the plant cycle that received it",
+                 state it was sampled at) to the command leaving the controller, and to its \
+                 receipt by the plant cycle that reads it",
     })
 }
