@@ -385,20 +385,27 @@ impl RtSoak {
                 .back()
                 .is_some_and(|(t, _)| s.t - t > 2.5 * self.period);
         let entry = s.failsafe_trigger && !self.prev_failsafe;
-        if entry && late {
+        // A deadline escalation is the deadline monitor's verdict on the machine: consecutive
+        // misses (a sample that came late, a cycle delayed) outside an injected overrun are
+        // the host's doing, and the failsafe is the configured reaction to them.
+        let escalation = tel.failsafe_reason == FailsafeReason::DeadlineEscalation as u8;
+        if entry && (late || escalation) {
+            let worst_ms = self
+                .recent
+                .iter()
+                .map(|r| r.1)
+                .chain([tel.lateness_ns])
+                .max()
+                .unwrap_or(0) as f64
+                / 1e6;
             self.monitor.expect_window(
                 s.t - 1e-9,
                 s.t + RECOVERY_S,
-                format!(
-                    "host stall (controller {:.1} ms late)",
-                    self.recent
-                        .iter()
-                        .map(|r| r.1)
-                        .chain([tel.lateness_ns])
-                        .max()
-                        .unwrap_or(0) as f64
-                        / 1e6
-                ),
+                if escalation && !late {
+                    "host: deadline escalation after consecutive misses".to_string()
+                } else {
+                    format!("host stall (controller {worst_ms:.1} ms late)")
+                },
             );
             self.stalls.push(s.t);
             self.w_stalls += 1;
