@@ -502,14 +502,8 @@ impl Lockstep {
                 // Lost: a non-finite state, an output far from its reference, or a commanded
                 // force no rotor could ever produce (the law has blown up, even if the ground
                 // plane keeps the vehicle itself in range).
-                let lost = !s.iter().all(|v| v.is_finite())
-                    || sample
-                        .error()
-                        .iter()
-                        .any(|e| e.is_nan() || e.abs() >= DIVERGENCE_LIMIT)
-                    || out.rotor_forces.iter().any(|f| {
-                        f.is_nan() || f.abs() > FORCE_DIVERGENCE_FACTOR * self.params.f_max
-                    });
+                let lost =
+                    vehicle_lost(s.as_slice(), &sample, &out.rotor_forces, self.params.f_max);
                 if lost {
                     self.diverged_at = Some(t);
                     self.done = true;
@@ -676,14 +670,12 @@ impl Lockstep {
                 }
                 let s = *self.plant.state();
                 let sample = task_sample(&self.params, &self.schedule, t, &s, &out);
-                let lost = !s.iter().all(|v| v.is_finite())
-                    || sample
-                        .error()
-                        .iter()
-                        .any(|e| e.is_nan() || e.abs() >= DIVERGENCE_LIMIT)
-                    || out.command.rotor_forces.iter().any(|f| {
-                        f.is_nan() || f.abs() > FORCE_DIVERGENCE_FACTOR * self.params.f_max
-                    });
+                let lost = vehicle_lost(
+                    s.as_slice(),
+                    &sample,
+                    &out.command.rotor_forces,
+                    self.params.f_max,
+                );
                 if lost {
                     self.diverged_at = Some(t);
                     self.done = true;
@@ -864,4 +856,17 @@ fn task_sample(
         forces: out.command.rotor_forces,
         saturated: tel.saturated != 0,
     }
+}
+
+/// The vehicle is lost (the run stops): a non-finite state, a tracking error beyond
+/// `DIVERGENCE_LIMIT`, or a commanded force no rotor could produce. One rule for both modes.
+fn vehicle_lost(state: &[f64], sample: &Sample, forces: &[f64; 4], f_max: f64) -> bool {
+    !state.iter().all(|v| v.is_finite())
+        || sample
+            .error()
+            .iter()
+            .any(|e| e.is_nan() || e.abs() >= DIVERGENCE_LIMIT)
+        || forces
+            .iter()
+            .any(|f| f.is_nan() || f.abs() > FORCE_DIVERGENCE_FACTOR * f_max)
 }
