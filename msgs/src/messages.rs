@@ -305,6 +305,9 @@ pub enum ControllerMode {
     FailsafeDescent = 4,
     /// Failsafe on the ground: rotors off.
     MotorsOff = 5,
+    /// Position lost (GPS invalid), IMU fresh: the law holds the position where it was lost,
+    /// on the dead-reckoned estimate, for a limited time.
+    PositionHold = 6,
 }
 
 impl ControllerMode {
@@ -316,6 +319,7 @@ impl ControllerMode {
             3 => Some(Self::DeadReckon),
             4 => Some(Self::FailsafeDescent),
             5 => Some(Self::MotorsOff),
+            6 => Some(Self::PositionHold),
             _ => None,
         }
     }

@@ -226,8 +226,14 @@ fn imu_faults_are_left_and_tracking_comes_back() {
                 .filter(|s| s.t > entered)
                 .find(|s| !s.failsafe_trigger)
                 .map_or(f64::INFINITY, |s| s.t);
+            // After a descent the failsafe is left only once the attitude is back within the
+            // envelope the law can restart from (|roll|, |pitch| < 0.2 rad, rates < 1 rad/s):
+            // the descent law's critically damped attitude PD (ω = √kp) brings the blind
+            // phase's tilt (up to ~0.6 rad and 2 rad/s) inside it within 5/ω.
+            let levelling = 5.0 / cfg.failsafe.attitude_kp.sqrt();
             let recovery_bound = limits.gps_max_gap
                 + limits.gps_latency
+                + levelling
                 + (cfg.recovery_cycles as f64 + 2.0) * limits.control_period;
             assert!(
                 left > end && left - end <= recovery_bound,
@@ -246,13 +252,77 @@ fn imu_faults_are_left_and_tracking_comes_back() {
     }
 }
 
-/// A stuck receiver repeats a fix that looks fresh: the failsafe's descent must not fly on it
-/// (it did, holding the thrust at its minimum into the ground at ~3 m/s). On the estimator's
-/// dead-reckoned vertical state it descends at the commanded rate, offset only by the
-/// scenario's vertical aerodynamic force against the velocity loop.
+/// A stuck receiver (rejected as frozen) loses the position: the law holds it on the estimator's
+/// dead reckoning (`position_hold_s`), the wind compensated by the ESOs, and takes the mission
+/// up again when the fixes are good. (Before, the failsafe flew its level descent at once and
+/// drifted with the scenario's 1 N wind, 15 m in 5 s.)
 #[test]
-fn a_stuck_gps_failsafe_descends_at_the_commanded_rate() {
-    let (samples, sim, _limits, fault) = fault_run(Target::Gps, FaultKind::Stuck, 30.0, 5.0);
+fn a_stuck_gps_holds_the_position_on_dead_reckoning() {
+    let (samples, sim, limits, fault) = fault_run(Target::Gps, FaultKind::Stuck, 30.0, 5.0);
+    let cfg = sim.task_config().expect("task").clone();
+    let c = sim.task_stats().expect("task").counters;
+    assert_eq!(sim.diverged_at, None);
+    assert_eq!((c.entries_gps_invalid, c.failsafe_exits), (1, 1), "{c:?}");
+    let end = fault.t + fault.duration;
+    let entry = samples
+        .iter()
+        .find(|x| x.failsafe_trigger)
+        .expect("failsafe entered");
+    assert!(entry.t - fault.t <= limits.gps_timeout + limits.gps_max_gap + 0.02);
+    let held: Vec<&Sample> = samples
+        .iter()
+        .filter(|x| x.failsafe_trigger && x.t <= end)
+        .collect();
+    // Held where it was lost: dead reckoning over 5 s, within decimetres (the level
+    // descent drifted 15 m), and no descent.
+    let drift = held
+        .iter()
+        .map(|x| {
+            (0..3)
+                .map(|i| (x.state[i] - entry.state[i]).powi(2))
+                .sum::<f64>()
+                .sqrt()
+        })
+        .fold(0.0, f64::max);
+    let w_max = held.iter().map(|x| x.state[8].abs()).fold(0.0, f64::max);
+    eprintln!(
+        "stuck GPS: held {} samples, drift at most {drift:.3} m, |w| at most {w_max:.3} m/s; {c:?}",
+        held.len()
+    );
+    assert!(drift < 0.5, "drifted {drift} m while holding");
+    assert!(w_max < 0.3, "vertical speed {w_max} m/s while holding");
+    assert_eq!(
+        c.position_hold_cycles as usize, c.failsafe_cycles as usize,
+        "every failsafe cycle a position hold: {c:?}"
+    );
+    let left = samples
+        .iter()
+        .filter(|x| x.t > entry.t)
+        .find(|x| !x.failsafe_trigger)
+        .map_or(f64::INFINITY, |x| x.t);
+    let recovery_bound = limits.gps_max_gap
+        + limits.gps_latency
+        + (cfg.recovery_cycles as f64 + 2.0) * limits.control_period;
+    assert!(left > end && left - end <= recovery_bound, "left at {left}");
+    let worst = samples
+        .iter()
+        .filter(|x| x.t >= left)
+        .map(|x| {
+            let e = x.error();
+            (e[0] * e[0] + e[1] * e[1] + e[2] * e[2]).sqrt()
+        })
+        .fold(0.0, f64::max);
+    assert!(worst < 1.0, "tracking {worst} m after the hold");
+}
+
+/// Beyond the hold time the failsafe descends; a stuck receiver repeats a fix that looks
+/// fresh and the descent must not fly on it (it did, holding the thrust at its minimum into the
+/// ground at ~3 m/s). On the estimator's dead-reckoned vertical state it descends at the
+/// commanded rate, offset only by the scenario's vertical aerodynamic force against the
+/// velocity loop.
+#[test]
+fn a_lasting_stuck_gps_failsafe_descends_at_the_commanded_rate() {
+    let (samples, sim, _limits, fault) = fault_run(Target::Gps, FaultKind::Stuck, 30.0, 15.0);
     let cfg = sim.task_config().expect("task").clone();
     let c = sim.task_stats().expect("task").counters;
     assert!(c.entries_gps_invalid >= 1, "{c:?}");
@@ -265,13 +335,36 @@ fn a_stuck_gps_failsafe_descends_at_the_commanded_rate() {
         .sum::<f64>();
     let fs = cfg.failsafe;
     let bound = fs.descent_rate_mps + az_max / (s.vehicle.mass * fs.velocity_gain);
-    let airborne_fs: Vec<f64> = samples
+    let entry = samples
         .iter()
-        .filter(|x| x.failsafe_trigger && x.t < fault.t + fault.duration && x.state[2] < -0.05)
-        .map(|x| x.state[8])
+        .find(|x| x.failsafe_trigger)
+        .map_or(f64::NAN, |x| x.t);
+    let descent_from = entry + cfg.position_hold_s;
+    let airborne: Vec<&Sample> = samples
+        .iter()
+        .filter(|x| {
+            x.failsafe_trigger
+                && x.t > descent_from + 0.5
+                && x.t < fault.t + fault.duration
+                && x.state[2] < -0.05
+        })
         .collect();
+    let airborne_fs: Vec<f64> = airborne.iter().map(|x| x.state[8]).collect();
+    // The velocity loop flies the dead-reckoned w (11 s without a fix by now): its error adds.
+    let w_error = airborne
+        .iter()
+        .map(|x| (x.measured[5] - x.state[8]).abs())
+        .fold(0.0, f64::max);
+    let bound = bound + w_error;
     assert!(!airborne_fs.is_empty());
     let w_max = airborne_fs.iter().copied().fold(f64::MIN, f64::max);
-    eprintln!("stuck GPS: failsafe descent at most {w_max:.3} m/s (bound {bound:.3})");
+    let w_mean = airborne_fs.iter().sum::<f64>() / airborne_fs.len() as f64;
+    eprintln!(
+        "stuck GPS beyond the hold: descent at most {w_max:.3} m/s, mean {w_mean:.3} (bound {bound:.3}, of which dead-reckoning error {w_error:.3})"
+    );
     assert!(w_max <= bound, "descent {w_max} m/s > {bound}");
+    assert!(
+        w_mean > 0.5 * fs.descent_rate_mps,
+        "not descending: {w_mean} m/s"
+    );
 }

@@ -99,6 +99,11 @@ pub struct FailsafeSensing {
     pub attitude: Option<(Vector3<f64>, Vector3<f64>)>,
     /// NED z (m) and w (m/s).
     pub vertical: Option<(f64, f64)>,
+    /// Roll, pitch, yaw torque inputs (u2, u3, u4 of `model::mix`) the normal law needed on
+    /// average just before: mostly the compensation of steady disturbance moments, which the
+    /// descent keeps as feed-forward. Blind, equal rotor forces let the paper's 0.1 N·m
+    /// aerodynamic moments tip the vehicle over within half a second.
+    pub trim_torque: Vector3<f64>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -268,6 +273,12 @@ impl Failsafe {
             ),
             None => (0.0, 0.0, 0.0),
         };
+        let trim = if s.trim_torque.iter().all(|v| v.is_finite()) {
+            s.trim_torque
+        } else {
+            Vector3::zeros()
+        };
+        let (u2, u3, u4) = (u2 + trim[0], u3 + trim[1], u4 + trim[2]);
         let f = model::allocate(&p, &Vector4::new(thrust, u2, u3, u4));
         FailsafeOutput {
             forces: f.map(|x| {
@@ -311,11 +322,16 @@ mod tests {
         att: Vector3<f64>,
         rates: Vector3<f64>,
         landed_hard: bool,
+        /// A steady disturbance on (u2, u3, u4), in the mixer's units.
+        disturbance: Vector3<f64>,
     }
 
     impl Toy {
         fn step(&mut self, f: &[f64; 4], dt: f64) {
-            let u = model::mix(&P, f);
+            let mut u = model::mix(&P, f);
+            for i in 0..3 {
+                u[i + 1] += self.disturbance[i];
+            }
             let tilt = self.att[0].cos() * self.att[1].cos();
             self.w += (P.g - u[0] * tilt / P.mass) * dt;
             self.z += self.w * dt;
@@ -361,6 +377,7 @@ mod tests {
             let out = fs.step(&FailsafeSensing {
                 attitude: Some((toy.att, toy.rates)),
                 vertical: Some((toy.z, toy.w)),
+                ..FailsafeSensing::default()
             });
             toy.step(&out.forces, DT);
         }
@@ -387,6 +404,7 @@ mod tests {
             let out = fs.step(&FailsafeSensing {
                 attitude: Some((toy.att, toy.rates)),
                 vertical: Some((toy.z, toy.w)),
+                ..FailsafeSensing::default()
             });
             for f in out.forces {
                 assert!((0.0..=P.f_max).contains(&f), "{f}");
@@ -447,6 +465,41 @@ mod tests {
     }
 
     #[test]
+    fn blind_descent_keeps_the_trim_against_a_steady_disturbance_moment() {
+        let disturbance = Vector3::new(0.5, -0.3, 0.1);
+        let fly = |trim: Vector3<f64>| {
+            let mut fs = law();
+            let mut toy = Toy {
+                z: -5.0,
+                disturbance,
+                ..Toy::default()
+            };
+            fs.engage(toy.z, 0.0);
+            for _ in 0..50 {
+                let out = fs.step(&FailsafeSensing {
+                    trim_torque: trim,
+                    ..FailsafeSensing::default()
+                });
+                toy.step(&out.forces, DT);
+            }
+            toy.att.norm()
+        };
+        // The trim the normal law held: the disturbance's compensation.
+        let with = fly(-disturbance);
+        let without = fly(Vector3::zeros());
+        assert!(with < 1e-3, "tilt with the trim after 0.5 s: {with} rad");
+        assert!(without > 0.1, "tilt without it: {without} rad");
+        // A non-finite trim is ignored (equal forces).
+        let mut fs = law();
+        fs.engage(-5.0, 0.0);
+        let out = fs.step(&FailsafeSensing {
+            trim_torque: Vector3::new(f64::NAN, 0.0, 0.0),
+            ..FailsafeSensing::default()
+        });
+        assert!(out.forces.iter().all(|f| (f - out.forces[0]).abs() < 1e-12));
+    }
+
+    #[test]
     fn disengage_and_engage_start_over() {
         let mut fs = law();
         fs.engage(0.0, 0.0);
@@ -454,6 +507,7 @@ mod tests {
             fs.step(&FailsafeSensing {
                 attitude: None,
                 vertical: Some((0.0, 0.0)),
+                ..FailsafeSensing::default()
             });
         }
         assert_eq!(fs.phase(), FailsafePhase::MotorsOff);
@@ -463,6 +517,7 @@ mod tests {
         let out = fs.step(&FailsafeSensing {
             attitude: None,
             vertical: Some((-3.0, 0.0)),
+            ..FailsafeSensing::default()
         });
         assert_eq!(out.phase, FailsafePhase::Descent);
         assert!(out.thrust > 0.0 && out.thrust < P.hover_thrust());

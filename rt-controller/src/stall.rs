@@ -6,10 +6,17 @@
 //! newest input is as old as the stall. That age says nothing about the producers; the time the
 //! controller was away is subtracted before judging freshness. A producer that really died
 //! stays silent after the controller is back, and its input then ages one period per cycle.
+//!
+//! Two signs of absence, both ending at a wake-up: a gap to the previous wake-up longer than
+//! 1.5 periods (a long stall the timer skipped boundaries over), and a wake-up later than a
+//! tenth of a period after its own boundary (the noisy phases of the host come as bursts of
+//! cycles 5–40 ms late, each under 1.5 periods from the last but together as long as the
+//! staleness limit). The longer of the two is credited: both intervals end at the wake-up, and
+//! each starts after the previous wake-up, so no time is counted twice.
 
 /// Stalls remembered: more than this many since an input's stamp undercount its credit, which
 /// errs towards declaring the input stale.
-const STALLS: usize = 8;
+const STALLS: usize = 16;
 
 #[derive(Debug, Clone)]
 pub struct StallLedger {
@@ -32,17 +39,36 @@ impl StallLedger {
         }
     }
 
-    /// Records a wake-up; a gap to the previous one longer than 1.5 periods is a stall of the
-    /// excess over one period.
-    pub fn note_wake(&mut self, woke_ns: u64) {
-        if let Some(prev) = self.prev_woke_ns {
-            let gap = woke_ns.saturating_sub(prev);
-            if gap > self.period_ns + self.period_ns / 2 {
-                let excess = gap - self.period_ns;
-                self.stalls[self.next] = (woke_ns, excess);
-                self.next = (self.next + 1) % STALLS;
-                self.total_ns = self.total_ns.saturating_add(excess);
+    /// Records a wake-up for boundary `scheduled_ns`: a gap to the previous wake-up longer than
+    /// 1.5 periods is a stall of the excess over one period, a wake-up more than a tenth of a
+    /// period late one of its lateness; the longer counts.
+    pub fn note_wake(&mut self, woke_ns: u64, scheduled_ns: u64) {
+        let gap_excess = match self.prev_woke_ns {
+            Some(prev) => {
+                let gap = woke_ns.saturating_sub(prev);
+                if gap > self.period_ns + self.period_ns / 2 {
+                    gap - self.period_ns
+                } else {
+                    0
+                }
             }
+            None => 0,
+        };
+        let lateness = woke_ns.saturating_sub(scheduled_ns);
+        let late = if lateness > self.period_ns / 10 {
+            // Not before the previous wake-up (a boundary the timer was already late for).
+            match self.prev_woke_ns {
+                Some(prev) => lateness.min(woke_ns.saturating_sub(prev)),
+                None => lateness,
+            }
+        } else {
+            0
+        };
+        let excess = gap_excess.max(late);
+        if excess > 0 {
+            self.stalls[self.next] = (woke_ns, excess);
+            self.next = (self.next + 1) % STALLS;
+            self.total_ns = self.total_ns.saturating_add(excess);
         }
         self.prev_woke_ns = Some(woke_ns);
     }
@@ -72,7 +98,8 @@ mod tests {
     fn on_time_wake_ups_and_jitter_are_no_stall() {
         let mut l = StallLedger::new(10 * MS);
         for k in 0..100u64 {
-            l.note_wake(k * 10 * MS + (k % 3) * MS);
+            // Up to 0.5 ms late: scheduling jitter, not a stall.
+            l.note_wake(k * 10 * MS + (k % 3) * MS / 4, k * 10 * MS);
         }
         assert_eq!(l.total_ns(), 0);
         assert_eq!(l.absent_since(0), 0);
@@ -81,9 +108,10 @@ mod tests {
     #[test]
     fn a_stall_credits_only_the_time_after_the_stamp() {
         let mut l = StallLedger::new(10 * MS);
-        l.note_wake(490 * MS);
-        // Woke 99 ms late, the monitor skipped to the current boundary.
-        l.note_wake(599 * MS);
+        l.note_wake(490 * MS, 490 * MS);
+        // Woke 99 ms late; the timer reports the boundary just passed (590 ms) and the skipped
+        // ones: the gap tells the stall.
+        l.note_wake(599 * MS, 590 * MS);
         assert_eq!(l.total_ns(), 99 * MS);
         // An input stamped before the stall: the whole stall is credited.
         assert_eq!(l.absent_since(480 * MS), 99 * MS);
@@ -91,7 +119,7 @@ mod tests {
         assert_eq!(l.absent_since(580 * MS), 19 * MS);
         // One from after it: nothing.
         assert_eq!(l.absent_since(600 * MS), 0);
-        l.note_wake(609 * MS);
+        l.note_wake(600 * MS, 600 * MS);
         assert_eq!(l.total_ns(), 99 * MS);
     }
 
@@ -99,12 +127,40 @@ mod tests {
     fn old_stalls_fall_out_and_undercount() {
         let mut l = StallLedger::new(10 * MS);
         let mut t = 0;
-        l.note_wake(t);
+        l.note_wake(t, t);
         for _ in 0..(STALLS + 2) {
             t += 30 * MS;
-            l.note_wake(t);
+            l.note_wake(t, t);
         }
         assert_eq!(l.total_ns(), (STALLS as u64 + 2) * 20 * MS);
         assert_eq!(l.absent_since(0), STALLS as u64 * 20 * MS);
+    }
+
+    #[test]
+    fn a_burst_of_late_cycles_is_credited_once() {
+        let mut l = StallLedger::new(10 * MS);
+        l.note_wake(0, 0);
+        // Boundaries 10, 20, 30 ms woken 8, 9, 7 ms late: every gap is under 1.5 periods.
+        l.note_wake(18 * MS, 10 * MS);
+        l.note_wake(29 * MS, 20 * MS);
+        l.note_wake(37 * MS, 30 * MS);
+        assert_eq!(l.total_ns(), 24 * MS);
+        assert_eq!(l.absent_since(0), 24 * MS);
+        // An input stamped at 25 ms: the part of the [20, 29] ms wait after it (4 ms) and the
+        // whole [30, 37] ms one.
+        assert_eq!(l.absent_since(25 * MS), 11 * MS);
+        // On-time again: nothing more.
+        l.note_wake(40 * MS + MS / 5, 40 * MS);
+        assert_eq!(l.total_ns(), 24 * MS);
+    }
+
+    #[test]
+    fn a_long_stall_is_not_counted_by_both_rules() {
+        let mut l = StallLedger::new(10 * MS);
+        l.note_wake(100 * MS, 100 * MS);
+        // 150 ms stall: boundary 110 woken at 250 (the timer, late for it, reports it).
+        l.note_wake(250 * MS, 110 * MS);
+        // gap excess 140 ms, lateness 140 ms: the union is 140 ms, counted once.
+        assert_eq!(l.total_ns(), 140 * MS);
     }
 }

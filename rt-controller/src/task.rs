@@ -61,6 +61,19 @@ fn one_s() -> f64 {
 fn tenth() -> f64 {
     0.1
 }
+/// Time constant of the trim torque's low-pass (s): long against the law's torque noise (its
+/// residue after 1 s is ~0.007 N·m on the paper sensors), short against the disturbances'
+/// changes (the paper's moments vary at 0.1 rad/s).
+const TRIM_TAU_S: f64 = 1.0;
+
+/// Attitude envelope for leaving a failsafe whose descent law flew the vehicle: roll and pitch
+/// (rad) and body-rate norm (rad/s).
+const RECOVERY_TILT_RAD: f64 = 0.2;
+const RECOVERY_RATE_RADPS: f64 = 1.0;
+
+fn ten_s() -> f64 {
+    10.0
+}
 
 /// Everything the controller process needs, self-contained (the supervisor derives it from
 /// the scenario; the controller never reads simulator types).
@@ -105,6 +118,13 @@ pub struct ControllerTaskConfig {
     /// missing instants; a longer one re-initializes the estimator from the next GPS fix.
     #[serde(default = "one_s")]
     pub reinit_after_s: f64,
+    /// Position lost (GPS invalid) with the IMU fresh: the law holds the position where it was
+    /// lost, on the estimator's dead reckoning, this long (s) after the GPS timeout before the
+    /// descent law takes over. The level descent drifts with any wind (15 m in 5 s with the
+    /// paper's 1 N); dead reckoning stays within decimetres for seconds and the ESOs keep
+    /// compensating the wind. 0: descend at once.
+    #[serde(default = "ten_s")]
+    pub position_hold_s: f64,
 }
 
 impl ControllerTaskConfig {
@@ -139,6 +159,14 @@ impl ControllerTaskConfig {
         };
         pos("stale_periods", self.stale_periods, 1000.0)?;
         pos("reinit_after_s", self.reinit_after_s, 60.0)?;
+        if !(self.position_hold_s.is_finite() && (0.0..=600.0).contains(&self.position_hold_s)) {
+            return Err(ConfigError::new(
+                "position_hold_s",
+                self.position_hold_s,
+                "out of range",
+                "0 <= position_hold_s <= 600",
+            ));
+        }
         if !(self.failsafe_hold_s.is_finite() && (0.0..=10.0).contains(&self.failsafe_hold_s)) {
             return Err(ConfigError::new(
                 "failsafe_hold_s",
@@ -218,6 +246,8 @@ pub struct TaskCounters {
     pub motors_off_cycles: u64,
     pub failsafe_entries: u64,
     pub failsafe_exits: u64,
+    /// Failsafe cycles the law held the dead-reckoned position (GPS lost).
+    pub position_hold_cycles: u64,
     pub entries_imu_stale: u64,
     pub entries_gps_invalid: u64,
     pub entries_deadline: u64,
@@ -270,6 +300,12 @@ pub struct ControllerTask {
     escalated: bool,
     clean_cycles: u32,
     last_out: Option<ControlOutput>,
+    /// The set-point the law holds while the position is lost (the estimate where it was lost,
+    /// the mission's heading then).
+    position_hold: Option<Vector4<f64>>,
+    /// Low-passed torque inputs (u2, u3, u4) of the law's applied commands: the failsafe's
+    /// feed-forward (`FailsafeSensing::trim_torque`).
+    trim_torque: Vector3<f64>,
     /// Next control instant the law has not been stepped for, and the last one it was.
     next_instant: u64,
     last_step: Option<u64>,
@@ -340,6 +376,8 @@ impl ControllerTask {
             escalated: false,
             clean_cycles: 0,
             last_out: None,
+            position_hold: None,
+            trim_torque: Vector3::zeros(),
             next_instant: 0,
             last_step: None,
             cycles_without_input: 0,
@@ -629,13 +667,25 @@ impl ControllerTask {
     /// within a cycle; only the newest command is published).
     fn step_law(&mut self, j: u64) {
         let t = j as f64 * self.period_s;
-        let (measurement, valid, _) = self.measure(t);
+        let (measurement, valid, time_since_gps) = self.measure(t);
         let Some(m) = measurement else {
             return;
         };
-        if !valid {
+        let setpoint = if valid {
+            self.position_hold = None;
+            self.cfg.setpoint_at(t)
+        } else if self.started && self.may_hold_position(time_since_gps) {
+            *self.position_hold.get_or_insert_with(|| {
+                Vector4::new(
+                    m.position[0],
+                    m.position[1],
+                    m.position[2],
+                    self.cfg.setpoint_at(t)[3],
+                )
+            })
+        } else {
             return;
-        }
+        };
         if !self.started {
             if self.restarted {
                 // Replacing a crashed controller mid-flight: start on the moving vehicle.
@@ -647,7 +697,7 @@ impl ControllerTask {
         }
         let out = self.ctrl.step(&ControlInput {
             measurement: m,
-            setpoint: self.cfg.setpoint_at(t),
+            setpoint,
         });
         self.last_out = Some(out);
         self.last_good = Some(m);
@@ -655,10 +705,29 @@ impl ControllerTask {
         self.counters.law_steps += 1;
     }
 
+    /// The law may fly on dead reckoning: estimates (not sampled truth), within the hold time
+    /// after the GPS timeout, and not after the descent law has flown the vehicle.
+    fn may_hold_position(&self, time_since_gps: f64) -> bool {
+        self.cfg.source == MeasurementSource::Estimator
+            && self.cfg.position_hold_s > 0.0
+            && !self.descended
+            && time_since_gps <= self.cfg.estimator.gps_timeout_s + self.cfg.position_hold_s
+    }
+
+    /// Low-passes the torque part of a command the law flew (time constant `TRIM_TAU_S`).
+    fn note_trim(&mut self, forces: &[f64; 4]) {
+        let u = crate::model::mix(&self.cfg.vehicle, forces);
+        let torque = Vector3::new(u[1], u[2], u[3]);
+        if torque.iter().all(|v| v.is_finite()) {
+            let a = (self.period_s / TRIM_TAU_S).min(1.0);
+            self.trim_torque += (torque - self.trim_torque) * a;
+        }
+    }
+
     /// One control cycle.
     pub fn cycle(&mut self, inp: &CycleInput) -> CycleOutput {
         self.counters.cycles += 1;
-        self.stalls.note_wake(inp.woke_ns);
+        self.stalls.note_wake(inp.woke_ns, inp.scheduled_ns);
         let index = inp.index;
         let t = index as f64 * self.period_s;
         let now = inp.woke_ns;
@@ -809,7 +878,16 @@ impl ControllerTask {
                 // Report the most basic cause still present.
                 self.reason = wanted;
             }
-            if self.fresh_streak >= self.cfg.recovery_cycles {
+            // After a descent the law starts over from the measured state: only within an
+            // envelope it can take over from (a restart on a tumbling vehicle commanded
+            // ±30 N); meanwhile the descent law levels it.
+            let recoverable = !self.descended
+                || measurement.is_some_and(|m| {
+                    m.euler[0].abs() < RECOVERY_TILT_RAD
+                        && m.euler[1].abs() < RECOVERY_TILT_RAD
+                        && m.rates.norm() < RECOVERY_RATE_RADPS
+                });
+            if self.fresh_streak >= self.cfg.recovery_cycles && recoverable {
                 self.failsafe.disengage();
                 self.reason = FailsafeReason::None;
                 self.counters.failsafe_exits += 1;
@@ -841,11 +919,33 @@ impl ControllerTask {
             && !self.descended
             && self.failsafe_cycles_now <= hold_cycles
             && self.last_out.is_some();
+        // Position lost, attitude and dead reckoning still good: the law flies on, holding.
+        let holding_position = self.failsafe.is_active()
+            && self.reason == FailsafeReason::GpsInvalid
+            && fresh
+            && self.may_hold_position(time_since_gps)
+            && stepped
+            && self.last_step == Some(index);
         if holding {
-            forces = self.last_out.map_or([0.0; 4], |o| o.rotor_forces);
+            // The last command's thrust with the trim's torques: the law's instantaneous
+            // torques carry its noise (0.4 N·m peaks on the paper sensors, against a steady
+            // 0.06 N·m), and held for 0.1 s such a peak alone tips the vehicle 0.3 rad.
+            forces = self.last_out.map_or([0.0; 4], |o| {
+                let u1 = crate::model::mix(&self.cfg.vehicle, &o.rotor_forces)[0];
+                let t = self.trim_torque;
+                crate::model::allocate(&self.cfg.vehicle, &Vector4::new(u1, t[0], t[1], t[2]))
+                    .map(|f| f.clamp(0.0, self.cfg.vehicle.f_max))
+            });
             mode = ControllerMode::Hold;
             motor_mode = MotorMode::Failsafe;
             self.counters.failsafe_cycles += 1;
+        } else if let (true, Some(out)) = (holding_position, self.last_out) {
+            forces = out.rotor_forces;
+            self.note_trim(&forces);
+            mode = ControllerMode::PositionHold;
+            motor_mode = MotorMode::Failsafe;
+            self.counters.failsafe_cycles += 1;
+            self.counters.position_hold_cycles += 1;
         } else if self.failsafe.is_active() {
             self.descended = true;
             let sensing = FailsafeSensing {
@@ -866,6 +966,7 @@ impl ControllerTask {
                 } else {
                     None
                 },
+                trim_torque: self.trim_torque,
             };
             let out = self.failsafe.step(&sensing);
             forces = out.forces;
@@ -881,6 +982,7 @@ impl ControllerTask {
         } else if let (Some(out), true) = (self.last_out, self.started) {
             forces = out.rotor_forces;
             motor_mode = MotorMode::Normal;
+            self.note_trim(&forces);
             if stepped && self.last_step == Some(index) {
                 mode = if time_since_gps > 3.0 * self.cfg.gps_period_s {
                     ControllerMode::DeadReckon
@@ -1026,6 +1128,7 @@ pub(crate) mod tests {
             failsafe_hold_s: 0.1,
             recovery_cycles: 5,
             reinit_after_s: 1.0,
+            position_hold_s: 10.0,
         }
     }
 
@@ -1150,8 +1253,25 @@ pub(crate) mod tests {
     fn estimator_mode_without_gps_goes_to_failsafe_after_the_timeout() {
         let mut task =
             ControllerTask::new(config(MeasurementSource::Estimator), 1, T0, false).expect("task");
-        let mut entered = None;
-        for k in 0..100u64 {
+        let tel = fly_hover(&mut task, 100, |_| true);
+        let entered = tel.iter().position(|t| t.failsafe == 1);
+        // gps_timeout_s = 0.5: position_valid drops after 50 cycles.
+        assert!(
+            entered.is_some_and(|k| (45..=55).contains(&k)),
+            "{entered:?}"
+        );
+        let k = entered.unwrap_or(0);
+        assert_eq!(tel[k].failsafe_reason, FailsafeReason::GpsInvalid as u8);
+    }
+
+    /// Hovering at (0, 0, −1): IMU every cycle, a fix every 10th unless `gps_lost(k)`.
+    fn fly_hover(
+        task: &mut ControllerTask,
+        cycles: u64,
+        gps_lost: impl Fn(u64) -> bool,
+    ) -> Vec<ControllerTelemetry> {
+        let mut out = Vec::new();
+        for k in 0..cycles {
             // Real samples never repeat bit for bit (the gate rejects a repeat as frozen).
             let w = (k as f64 * 0.37).sin() * 1e-3;
             let imu = [ImuSample {
@@ -1160,22 +1280,108 @@ pub(crate) mod tests {
                 mag: [0.5, 0.0, 0.866],
                 ..ImuSample::default()
             }];
+            let gps = [GpsSample {
+                header: Header::new(1, k, T0 + k * P, T0 + k * P + 200_000),
+                pos_ned: [w, -w, -1.0 + w],
+                vel_ned: [0.0; 3],
+                valid: msgs::GPS_POS_VALID | msgs::GPS_VEL_VALID,
+                reserved: [0; 7],
+            }];
             let mut inp = input(k, &[]);
             inp.imu = &imu;
-            let out = task.cycle(&inp);
-            if out.telemetry.failsafe == 1 && entered.is_none() {
-                entered = Some(k);
-                assert_eq!(
-                    out.telemetry.failsafe_reason,
-                    FailsafeReason::GpsInvalid as u8
-                );
+            if k % 10 == 0 && !gps_lost(k) {
+                inp.gps = &gps;
             }
+            out.push(task.cycle(&inp).telemetry);
         }
-        // gps_timeout_s = 0.5: position_valid drops after 50 cycles.
-        assert!(
-            entered.is_some_and(|k| (45..=55).contains(&k)),
-            "{entered:?}"
+        out
+    }
+
+    fn hover_config() -> ControllerTaskConfig {
+        let mut cfg = config(MeasurementSource::Estimator);
+        cfg.setpoints.clear();
+        cfg
+    }
+
+    #[test]
+    fn a_gps_outage_holds_the_position_on_dead_reckoning_and_is_left_after() {
+        let mut task = ControllerTask::new(hover_config(), 1, T0, false).expect("task");
+        // Fixes stop for 5 s from t = 3 s.
+        let tel = fly_hover(&mut task, 1200, |k| (300..800).contains(&k));
+        let entered = tel
+            .iter()
+            .position(|t| t.failsafe == 1)
+            .expect("failsafe entered");
+        // The last fix at 2.9 s, gps_timeout_s = 0.5: position invalid from 3.4 s.
+        assert!((335..=345).contains(&entered), "entered at cycle {entered}");
+        assert_eq!(
+            tel[entered].failsafe_reason,
+            FailsafeReason::GpsInvalid as u8
         );
+        let left = entered
+            + tel[entered..]
+                .iter()
+                .position(|t| t.failsafe == 0)
+                .expect("left");
+        // Fixes again from 8.0 s; 5 fresh valid cycles to leave.
+        assert!((800..=820).contains(&left), "left at cycle {left}");
+        for (k, t) in tel.iter().enumerate().take(left).skip(entered) {
+            assert_eq!(
+                ControllerMode::from_u8(t.mode),
+                Some(ControllerMode::PositionHold),
+                "cycle {k}"
+            );
+            // The law's hover: total thrust near m·g, no descent law.
+            let thrust: f64 = t.forces.iter().sum();
+            let mg = VehicleParams::PAPER.hover_thrust();
+            assert!(
+                (thrust - mg).abs() < 0.2 * mg,
+                "cycle {k}: thrust {thrust} vs {mg}"
+            );
+            assert!(
+                (t.position[2] + 1.0).abs() < 0.2,
+                "cycle {k}: z {}",
+                t.position[2]
+            );
+        }
+        assert!(tel[left..]
+            .iter()
+            .all(|t| t.mode == ControllerMode::Normal as u8
+                || t.mode == ControllerMode::DeadReckon as u8));
+        assert_eq!(task.counters.failsafe_entries, 1);
+        assert_eq!(task.counters.failsafe_exits, 1);
+        assert_eq!(task.counters.position_hold_cycles, (left - entered) as u64);
+    }
+
+    #[test]
+    fn a_lasting_gps_loss_descends_after_the_position_hold() {
+        let mut cfg = hover_config();
+        cfg.position_hold_s = 2.0;
+        let mut task = ControllerTask::new(cfg, 1, T0, false).expect("task");
+        let tel = fly_hover(&mut task, 800, |k| k >= 300);
+        let first = |m: ControllerMode| tel.iter().position(|t| t.mode == m as u8);
+        let hold = first(ControllerMode::PositionHold).expect("position hold");
+        let descent = first(ControllerMode::FailsafeDescent).expect("descent");
+        // Invalid from 3.4 s, held 2 s after the 0.5 s timeout: descent from 5.4 s.
+        assert!((335..=345).contains(&hold), "hold from {hold}");
+        assert!((535..=545).contains(&descent), "descent from {descent}");
+        assert!(tel[hold..descent]
+            .iter()
+            .all(|t| t.mode == ControllerMode::PositionHold as u8));
+        assert!(tel[descent..].iter().all(|t| t.failsafe == 1));
+    }
+
+    #[test]
+    fn without_a_position_hold_a_gps_loss_descends_at_once() {
+        let mut cfg = hover_config();
+        cfg.position_hold_s = 0.0;
+        let mut task = ControllerTask::new(cfg, 1, T0, false).expect("task");
+        let tel = fly_hover(&mut task, 500, |k| k >= 300);
+        assert!(tel
+            .iter()
+            .all(|t| t.mode != ControllerMode::PositionHold as u8));
+        let entered = tel.iter().position(|t| t.failsafe == 1).expect("failsafe");
+        assert_eq!(tel[entered].mode, ControllerMode::FailsafeDescent as u8);
     }
 }
 

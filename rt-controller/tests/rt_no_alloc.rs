@@ -242,6 +242,7 @@ fn controller_task(start: u64) -> rt_controller::task::ControllerTask {
         failsafe_hold_s: 0.1,
         recovery_cycles: 5,
         reinit_after_s: 1.0,
+        position_hold_s: 10.0,
     };
     ControllerTask::new(cfg, RUN, start, false).expect("task")
 }

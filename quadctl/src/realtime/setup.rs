@@ -53,6 +53,7 @@ pub fn controller_task_config(s: &Scenario, kind: ControllerKind) -> ControllerT
         failsafe_hold_s: 0.1,
         recovery_cycles: 5,
         reinit_after_s: 1.0,
+        position_hold_s: 10.0,
     }
 }
 
