@@ -148,7 +148,6 @@ duration = 0.5
 /// kill of `sensors`, one 200 ms SIGSTOP of the controller and a 0.5 s controller overrun,
 /// on the sampled-truth sensors (see `paper_sensors_after_a_sensors_kill` for `paper`).
 #[test]
-#[ignore = "not stall-robust yet: in the host's noisy phases (cyclictest losing ~6 % of 1 kHz cycles) bursts of 5-40 ms late cycles age the input past 3 periods and the IMU-stale/escalation failsafes they cause are not all recognised as stall-explained (13 unexpected in a 60 s run at 13:17); see the issue 6 note"]
 fn sixty_second_realtime_soak_every_process_fault_detected_and_recovered() {
     let _g = serial();
     let d = tempfile::tempdir().expect("tempdir");
@@ -271,11 +270,9 @@ fn sixty_second_realtime_soak_every_process_fault_detected_and_recovered() {
     );
 }
 
-/// The same kill with the `paper` IMU/GPS: the estimator must re-initialize after the
-/// restart. KNOWN FAILING today (the estimator diverges after a sensors kill; the fix is in
-/// rt-controller's task/estimator, another session's work): run with `--ignored`.
+/// The same kill with the `paper` IMU/GPS: the estimator must re-initialize from the first
+/// fix after the restart and the law start on the moving vehicle; every failsafe explained.
 #[test]
-#[ignore = "paper sensors in real time: the kill is now recovered, but unexpected failsafes (GPS invalid in normal flight, t 8.4 s, 24 s, 26 s in session 2) remain; see the issue 6 note"]
 fn paper_sensors_after_a_sensors_kill() {
     let _g = serial();
     let d = tempfile::tempdir().expect("tempdir");

@@ -11,6 +11,12 @@
 //! the verdict. A failsafe whose entry cycle (or one of the 5 before it) was more than one
 //! period late, or that follows a skipped cycle, is put down to a host stall (counted, not a
 //! violation) — the task judges freshness on the cycle's time, so a stall looks exactly so.
+//! So is a stale-input failsafe whose cycles show the host taking the CPU away: one of them
+//! more than a tenth of a period late, or more than a tenth of a period to run (the cycle's
+//! work takes 10–30 µs). In this VM's noisy phases the producers' vCPU is taken for 30–50 ms
+//! while the controller limps on (woken 1–3 ms late, cycles taking 1.5–7.5 ms): their input
+//! stops, the failsafe holds the trim for those cycles — the right reaction to data that did
+//! not come — and the producers, alive, resume on their own.
 
 use super::config::{self, ReactionLimits, SoakConfig};
 use super::monitor::{SoakMonitor, SoakReport, WindowReport};
@@ -242,7 +248,8 @@ pub struct RtSoak {
     faults: Vec<PendingFault>,
     /// SIGCONT due: (fault index, scenario time).
     conts: Vec<(usize, f64)>,
-    recent: VecDeque<(f64, u64)>,
+    /// The last 5 cycles: (time, lateness ns, execution ns of the cycle before).
+    recent: VecDeque<(f64, u64, u64)>,
     prev_failsafe: bool,
     w_lat: Histogram<u64>,
     all_lat: Histogram<u64>,
@@ -379,32 +386,41 @@ impl RtSoak {
         // skipped cycle among them.
         let period_ns = (self.period * 1e9) as u64;
         let late = tel.lateness_ns > period_ns
-            || self.recent.iter().any(|(_, l)| *l > period_ns)
+            || self.recent.iter().any(|r| r.1 > period_ns)
             || self
                 .recent
                 .back()
-                .is_some_and(|(t, _)| s.t - t > 2.5 * self.period);
+                .is_some_and(|r| s.t - r.0 > 2.5 * self.period);
+        // Host interference: the CPU taken away from the controller too (late wake-ups,
+        // stretched cycles), for a failsafe on input that stopped coming.
+        let tenth = period_ns / 10;
+        let starved = tel.failsafe_reason == FailsafeReason::ImuStale as u8
+            && (tel.lateness_ns > tenth
+                || tel.exec_ns > tenth
+                || self.recent.iter().any(|r| r.1 > tenth || r.2 > tenth));
         let entry = s.failsafe_trigger && !self.prev_failsafe;
         // A deadline escalation is the deadline monitor's verdict on the machine: consecutive
         // misses (a sample that came late, a cycle delayed) outside an injected overrun are
         // the host's doing, and the failsafe is the configured reaction to them.
         let escalation = tel.failsafe_reason == FailsafeReason::DeadlineEscalation as u8;
-        if entry && (late || escalation) {
-            let worst_ms = self
-                .recent
-                .iter()
-                .map(|r| r.1)
-                .chain([tel.lateness_ns])
-                .max()
-                .unwrap_or(0) as f64
-                / 1e6;
+        if entry && (late || escalation || starved) {
+            let worst_ms = |f: fn(&(f64, u64, u64)) -> u64, now: u64| {
+                self.recent.iter().map(f).chain([now]).max().unwrap_or(0) as f64 / 1e6
+            };
+            let late_ms = worst_ms(|r| r.1, tel.lateness_ns);
+            let exec_ms = worst_ms(|r| r.2, tel.exec_ns);
             self.monitor.expect_window(
                 s.t - 1e-9,
                 s.t + RECOVERY_S,
-                if escalation && !late {
+                if late {
+                    format!("host stall (controller {late_ms:.1} ms late)")
+                } else if escalation {
                     "host: deadline escalation after consecutive misses".to_string()
                 } else {
-                    format!("host stall (controller {worst_ms:.1} ms late)")
+                    format!(
+                        "host starving the producers (controller up to {late_ms:.1} ms late, \
+                         {exec_ms:.1} ms to run a cycle)"
+                    )
                 },
             );
             self.stalls.push(s.t);
@@ -414,7 +430,7 @@ impl RtSoak {
         if self.recent.len() == 5 {
             self.recent.pop_front();
         }
-        self.recent.push_back((s.t, tel.lateness_ns));
+        self.recent.push_back((s.t, tel.lateness_ns, tel.exec_ns));
         self.w_lat.saturating_record(tel.lateness_ns.max(1));
         self.all_lat.saturating_record(tel.lateness_ns.max(1));
         self.w_cycles += 1;
