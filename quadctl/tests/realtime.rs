@@ -462,7 +462,7 @@ fn kill_9_of_sensors_failsafe_restart_and_recovery_on_fresh_data() {
 }
 
 #[test]
-#[ignore = "intermittent (passed 7 of 10 runs in session 2): after the recovery GPS fixes are sometimes refused again and the GPS-invalid failsafe returns; see the issue 4 note"]
+#[ignore = "not stall-robust by construction: asserts no failsafe at all after the recovery, and a host stall (this VM) rightly causes one; the same kill on the paper sensors runs in CI as soak_realtime::paper_sensors_after_a_sensors_kill, which tells host-explained failsafes from the rest"]
 fn kill_9_of_sensors_on_the_paper_profile_recovers_the_estimator() {
     // Emulated IMU and GPS: the estimator must bridge the outage (or restart at a fix) and
     // fly on the estimate again; its error against the truth is checked after recovery.

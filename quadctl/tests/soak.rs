@@ -50,6 +50,8 @@ fn two_hour_lockstep_soak_with_bad_gps() {
     let r = report(&out);
     assert_eq!(r["completed"], true);
     assert_eq!(r["cycles"], 720_001);
+    // The controller process's own cycle (position hold, failsafe, recovery) is flown.
+    assert_eq!(r["mode"], "lockstep-task");
     assert_eq!(r["unexpected_failsafes"], 0, "{}", r["failsafe_entries"]);
     assert_eq!(r["non_finite_samples"], 0);
     assert_eq!(r["violations_total"], 0, "{}", r["violations"]);
@@ -175,8 +177,8 @@ fn imu_faults_react_in_time_and_a_lost_vehicle_fails_the_soak() {
             "--out",
             out.to_str().expect("utf8"),
         ];
-        if task {
-            args.push("--controller-task");
+        if !task {
+            args.push("--direct");
         }
         let o = quadctl(&args);
         let r = report(&out);
@@ -259,6 +261,7 @@ fn bad_input_is_refused_with_exit_2_and_keeps_existing_data() {
             vec!["--faults", process.to_str().expect("utf8")],
             "needs the real-time soak",
         ),
+        (vec!["--direct", "--controller-task"], "cannot be used with"),
     ];
     for (extra, needle) in cases {
         let mut args = vec!["soak", "--lockstep", "--out", out_s];

@@ -285,6 +285,65 @@ fn paper_sensors_after_a_sensors_kill() {
     assert_eq!(r["violations_total"], 0, "{}", r["violations"]);
 }
 
+/// GPS and IMU faults in real time: the sensors process injects them (`sensors::faults`, as in
+/// lockstep) and the soak judges each reaction on the controller's time. GPS stuck and wrong:
+/// position invalid, the dead-reckoned position held, left on good fixes; IMU nan and
+/// saturated: rejected, IMU-stale failsafe within 3 periods, left after the fault.
+#[test]
+fn sensor_faults_in_real_time_get_their_reactions() {
+    let _g = serial();
+    let d = tempfile::tempdir().expect("tempdir");
+    let out = d.path().join("soak");
+    let faults = r#"
+[[faults]]
+t = 5.0
+target = "gps"
+kind = "stuck"
+duration = 3.0
+
+[[faults]]
+t = 13.0
+target = "gps"
+kind = "wrong"
+duration = 3.0
+value = 20.0
+
+[[faults]]
+t = 25.0
+target = "imu"
+kind = "nan"
+duration = 0.3
+
+[[faults]]
+t = 35.0
+target = "imu"
+kind = "saturated"
+duration = 0.3
+"#;
+    let o = run(&soak_args(d.path(), &out, faults, "paper", "42s"));
+    let r = report(&out);
+    eprintln!("{}", text(&o));
+    assert_eq!(r["mode"], "real-time");
+    let injected = r["faults"].as_array().expect("faults");
+    assert_eq!(injected.len(), 4, "{injected:?}");
+    for f in injected {
+        assert_eq!(f["ok"], true, "{f}");
+        assert!(f["reacted_at"].is_number(), "{f}");
+    }
+    assert_eq!(r["non_finite_samples"], 0);
+    assert_eq!(r["unexpected_failsafes"], 0, "{}", r["failsafe_entries"]);
+    assert_eq!(r["violations_total"], 0, "{}", r["violations"]);
+    // The sensors process counted what it altered.
+    let sensors: Value = serde_json::from_slice(
+        &std::fs::read(out.join("proc").join("sensors.0.report.json")).expect("sensors report"),
+    )
+    .expect("parses");
+    let extra = &sensors["extra"];
+    assert!(extra["gps_faulted"].as_u64().unwrap_or(0) >= 50, "{extra}");
+    assert!(extra["imu_faulted"].as_u64().unwrap_or(0) >= 50, "{extra}");
+    assert_eq!(o.status.code(), Some(0), "{}", text(&o));
+}
+
 /// A kill -9 of quadctl mid-soak leaves every completed window and whole CSV rows.
 #[test]
 fn realtime_soak_data_survives_kill_9_of_quadctl() {
@@ -343,7 +402,7 @@ fn realtime_soak_bad_input_exit_2() {
     let late =
         "[[faults]]\nt = 19.9\ntarget = \"rt-controller\"\nkind = \"stop\"\nduration = 1.0\n";
     let cases = [
-        (gps, vec![], "does not inject sensor faults"),
+        (gps, vec![], "no GPS or IMU to fault"),
         (stop0, vec![], "faults[0].duration = 0"),
         (kill_d, vec![], "instantaneous"),
         (over_s, vec![], "faults[0].target = sensors"),
@@ -354,6 +413,7 @@ fn realtime_soak_bad_input_exit_2() {
             "--stale-command-ms = 0",
         ),
         ("", vec!["--escalation", "panic"], "panic"),
+        ("", vec!["--direct"], "applies to --lockstep only"),
     ];
     for (faults, extra, needle) in cases {
         let mut a = soak_args(d.path(), &out, faults, "truth", "20s");

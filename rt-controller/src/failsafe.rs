@@ -27,8 +27,15 @@ pub struct FailsafeConfig {
     /// Roll/pitch PD towards level: stiffness (1/s²) and damping (1/s).
     pub attitude_kp: f64,
     pub attitude_kd: f64,
-    /// Yaw-rate damping (1/s).
+    /// Yaw-rate damping (1/s); with `yaw_rate_ki` critically damped at 2 rad/s.
     pub yaw_rate_kd: f64,
+    /// Integral action on the roll/pitch error (1/s³) and on the yaw rate (1/s²), from the
+    /// trim the law left: the PD alone holds a 0.1 N·m disturbance moment only at 0.86 rad of
+    /// tilt (and the yaw damper at 1.9 rad/s), and a trim that no longer matches the
+    /// disturbance (it changed, or the law's average was off) leaves a tilt the recovery
+    /// envelope never admits. kp/ki = 1 s, within the PID's stability bound ki < kp·kd.
+    pub attitude_ki: f64,
+    pub yaw_rate_ki: f64,
     /// Total thrust limits as fractions of the hover thrust m·g.
     pub thrust_min_fraction: f64,
     pub thrust_max_fraction: f64,
@@ -49,7 +56,9 @@ impl Default for FailsafeConfig {
             velocity_gain: 2.0,
             attitude_kp: 16.0,
             attitude_kd: 8.0,
-            yaw_rate_kd: 2.0,
+            yaw_rate_kd: 4.0,
+            attitude_ki: 16.0,
+            yaw_rate_ki: 4.0,
             thrust_min_fraction: 0.6,
             thrust_max_fraction: 1.3,
             landed_altitude_m: 0.1,
@@ -74,6 +83,19 @@ fn check(field: &str, v: f64, lo: f64, hi: f64) -> Result<(), ConfigError> {
     }
 }
 
+fn check_non_negative(field: &str, v: f64, hi: f64) -> Result<(), ConfigError> {
+    if v.is_finite() && (0.0..=hi).contains(&v) {
+        Ok(())
+    } else {
+        Err(ConfigError::new(
+            format!("failsafe.{field}"),
+            v,
+            "out of range",
+            format!("0 <= {field} <= {hi}"),
+        ))
+    }
+}
+
 impl FailsafeConfig {
     pub fn validate(&self) -> Result<(), ConfigError> {
         check("descent_rate_mps", self.descent_rate_mps, 0.0, 10.0)?;
@@ -81,6 +103,19 @@ impl FailsafeConfig {
         check("attitude_kp", self.attitude_kp, 0.0, 1e4)?;
         check("attitude_kd", self.attitude_kd, 0.0, 1e3)?;
         check("yaw_rate_kd", self.yaw_rate_kd, 0.0, 1e3)?;
+        check_non_negative("attitude_ki", self.attitude_ki, 1e5)?;
+        check_non_negative("yaw_rate_ki", self.yaw_rate_ki, 1e4)?;
+        if self.attitude_ki >= self.attitude_kp * self.attitude_kd {
+            return Err(ConfigError::new(
+                "failsafe.attitude_ki",
+                self.attitude_ki,
+                "unstable",
+                format!(
+                    "attitude_ki < attitude_kp · attitude_kd = {}",
+                    self.attitude_kp * self.attitude_kd
+                ),
+            ));
+        }
         check("thrust_min_fraction", self.thrust_min_fraction, 0.0, 1.0)?;
         check("thrust_max_fraction", self.thrust_max_fraction, 1.0, 4.0)?;
         check("landed_altitude_m", self.landed_altitude_m, 0.0, 10.0)?;
@@ -135,6 +170,8 @@ pub struct Failsafe {
     model_grounded_for: f64,
     landed_for: f64,
     last_thrust: f64,
+    /// Integrated roll/pitch error (rad·s) and yaw rate (rad), since the engagement.
+    attitude_integral: Vector3<f64>,
 }
 
 impl Failsafe {
@@ -164,6 +201,7 @@ impl Failsafe {
             model_grounded_for: 0.0,
             landed_for: 0.0,
             last_thrust: params.hover_thrust(),
+            attitude_integral: Vector3::zeros(),
         })
     }
 
@@ -201,6 +239,7 @@ impl Failsafe {
         self.model_w = if last_w.is_finite() { last_w } else { 0.0 };
         self.model_grounded_for = 0.0;
         self.landed_for = 0.0;
+        self.attitude_integral = Vector3::zeros();
     }
 
     pub fn disengage(&mut self) {
@@ -266,12 +305,28 @@ impl Failsafe {
         }
 
         let (u2, u3, u4) = match s.attitude {
-            Some((e, r)) => (
-                p.ix * (-c.attitude_kp * e[0] - c.attitude_kd * r[0]) / p.d,
-                p.iy * (-c.attitude_kp * e[1] - c.attitude_kd * r[1]) / p.d,
-                p.iz * (-c.yaw_rate_kd * r[2]),
-            ),
-            None => (0.0, 0.0, 0.0),
+            Some((e, r)) if e.iter().chain(r.iter()).all(|v| v.is_finite()) => {
+                let i = &mut self.attitude_integral;
+                i[0] += e[0] * dt;
+                i[1] += e[1] * dt;
+                i[2] += r[2] * dt;
+                (
+                    p.ix * (-c.attitude_kp * e[0] - c.attitude_kd * r[0] - c.attitude_ki * i[0])
+                        / p.d,
+                    p.iy * (-c.attitude_kp * e[1] - c.attitude_kd * r[1] - c.attitude_ki * i[1])
+                        / p.d,
+                    p.iz * (-c.yaw_rate_kd * r[2] - c.yaw_rate_ki * i[2]),
+                )
+            }
+            // Blind: the integral holds what it had learnt.
+            _ => {
+                let i = self.attitude_integral;
+                (
+                    -p.ix * c.attitude_ki * i[0] / p.d,
+                    -p.iy * c.attitude_ki * i[1] / p.d,
+                    -p.iz * c.yaw_rate_ki * i[2],
+                )
+            }
         };
         let trim = if s.trim_torque.iter().all(|v| v.is_finite()) {
             s.trim_torque
@@ -373,7 +428,7 @@ mod tests {
             ..Toy::default()
         };
         fs.engage(toy.z, 0.0);
-        for _ in 0..300 {
+        for _ in 0..500 {
             let out = fs.step(&FailsafeSensing {
                 attitude: Some((toy.att, toy.rates)),
                 vertical: Some((toy.z, toy.w)),
@@ -497,6 +552,44 @@ mod tests {
             ..FailsafeSensing::default()
         });
         assert!(out.forces.iter().all(|f| (f - out.forces[0]).abs() < 1e-12));
+    }
+
+    #[test]
+    fn levels_against_a_disturbance_moment_the_trim_does_not_match() {
+        // The disturbance changed since the law's trim was taken: half of it is left over.
+        let disturbance = Vector3::new(0.1 / P.d, -0.1 / P.d, 0.1);
+        let mut fs = law();
+        let mut toy = Toy {
+            z: -20.0,
+            disturbance,
+            ..Toy::default()
+        };
+        fs.engage(toy.z, 0.0);
+        for _ in 0..600 {
+            let out = fs.step(&FailsafeSensing {
+                attitude: Some((toy.att, toy.rates)),
+                vertical: Some((toy.z, toy.w)),
+                trim_torque: -disturbance * 0.5,
+            });
+            toy.step(&out.forces, DT);
+        }
+        // PD alone would settle at 0.43 rad of tilt (0.05 N·m / (ix·kp)) and 0.96 rad/s of yaw.
+        assert!(
+            toy.att[0].abs() < 0.02 && toy.att[1].abs() < 0.02,
+            "tilt {}",
+            toy.att
+        );
+        assert!(toy.rates.norm() < 0.05, "rates {}", toy.rates);
+    }
+
+    #[test]
+    fn an_unstable_integral_gain_is_refused() {
+        let cfg = FailsafeConfig {
+            attitude_ki: 200.0,
+            ..FailsafeConfig::default()
+        };
+        let e = cfg.validate().expect_err("unstable");
+        assert!(e.to_string().contains("attitude_ki"), "{e}");
     }
 
     #[test]

@@ -32,11 +32,15 @@ pub struct SoakArgs {
     /// Fault schedule (TOML, see sensors::faults).
     #[arg(long)]
     pub faults: Option<PathBuf>,
-    /// Lockstep: drive the controller process's `ControllerTask` (input freshness, failsafe
-    /// descent, recovery, estimator re-initialization: real failsafe entries and exits)
-    /// instead of the direct estimator + control-law composition.
-    #[arg(long)]
+    /// Lockstep: drive the controller process's `ControllerTask` (input freshness, position
+    /// hold, failsafe descent, recovery, estimator re-initialization: real failsafe entries
+    /// and exits). The default; the flag is kept for scripts.
+    #[arg(long, conflicts_with = "direct")]
     pub controller_task: bool,
+    /// Lockstep: the direct estimator + control-law composition instead (no failsafe is
+    /// flown; the failsafe column is the controller's trigger).
+    #[arg(long)]
+    pub direct: bool,
     /// Stop at the first invariant violation.
     #[arg(long)]
     pub fail_fast: bool,
@@ -104,9 +108,15 @@ pub fn run(a: SoakArgs) -> Result<()> {
         window_s: a.window_s,
         error_bound_m: a.error_bound_m,
         fail_fast: a.fail_fast,
-        controller_task: a.controller_task,
+        controller_task: !a.direct,
     };
     cfg.validate().map_err(anyhow::Error::msg)?;
+    if !a.lockstep && (a.direct || a.controller_task) {
+        anyhow::bail!(
+            "--{}: applies to --lockstep only (a real-time soak always runs the controller process)",
+            if a.direct { "direct" } else { "controller-task" }
+        );
+    }
     if !a.lockstep {
         return run_realtime(&a, &base, &cfg);
     }

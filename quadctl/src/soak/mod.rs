@@ -67,14 +67,7 @@ pub fn run_lockstep(
         cfg.expected_windows(RECOVERY_S, &limits),
         &cfg.gps_outages,
     );
-    for f in &cfg.faults.faults {
-        let expectation = match expected_reaction(f, &limits) {
-            Reaction::FailsafeWithin(d) => monitor::Expectation::FailsafeBy(f.t + d),
-            Reaction::NoFailsafe => monitor::Expectation::NoFailsafe,
-            Reaction::Allowed => monitor::Expectation::Allowed,
-        };
-        monitor.expect_fault(config::describe(f), f.t, f.t + f.duration, expectation);
-    }
+    expect_sensor_fault_reactions(&mut monitor, &cfg.faults.faults, &limits);
     // 10 Hz rows in the soak CSV.
     let decimate = (scenario.controller.rate_hz / 10.0).round().max(1.0) as u64;
     let mut writer = writer::SoakWriter::create(out, decimate)?;
@@ -125,4 +118,25 @@ pub fn run_lockstep(
     writer.window(&w, &r)?;
     progress(&w, &r);
     Ok(r)
+}
+
+/// Registers the expected reaction of every GPS and IMU fault with the monitor (lockstep and
+/// real time judge them alike, on the controller's time).
+fn expect_sensor_fault_reactions(
+    monitor: &mut SoakMonitor,
+    faults: &[sensors::faults::Fault],
+    limits: &ReactionLimits,
+) {
+    use sensors::faults::Target;
+    for f in faults
+        .iter()
+        .filter(|f| matches!(f.target, Target::Gps | Target::Imu))
+    {
+        let expectation = match expected_reaction(f, limits) {
+            Reaction::FailsafeWithin(d) => monitor::Expectation::FailsafeBy(f.t + d),
+            Reaction::NoFailsafe => monitor::Expectation::NoFailsafe,
+            Reaction::Allowed => monitor::Expectation::Allowed,
+        };
+        monitor.expect_fault(config::describe(f), f.t, f.t + f.duration, expectation);
+    }
 }

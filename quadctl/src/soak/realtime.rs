@@ -301,7 +301,13 @@ impl RtSoak {
             .filter(|w| !truth || !w.2.starts_with("gps outage"))
             .collect();
         let restart_delay_s = opts.restart_delay_ms as f64 / 1e3;
-        for f in &cfg.faults.faults {
+        // Sensor faults' windows are in `expected_windows` (those whose reaction is a failsafe).
+        for f in cfg
+            .faults
+            .faults
+            .iter()
+            .filter(|f| !matches!(f.target, Target::Gps | Target::Imu))
+        {
             let end = match f.kind {
                 FaultKind::Kill => f.t + restart_delay_s + KILL_RECOVERY_S,
                 _ => f.t + f.duration + RECOVERY_S,
@@ -317,10 +323,14 @@ impl RtSoak {
         for a in starts {
             monitor.note_fix(a - 1e-9, limits.gps_timeout, period);
         }
+        super::expect_sensor_fault_reactions(&mut monitor, &cfg.faults.faults, &limits);
+        // Process faults are carried out and judged here; the sensors process injects the
+        // GPS and IMU ones (the monitor judges them).
         let faults = cfg
             .faults
             .faults
             .iter()
+            .filter(|f| !matches!(f.target, Target::Gps | Target::Imu))
             .map(|f| PendingFault {
                 f: *f,
                 out: outcome_of(f, opts, scenario, period),
@@ -1063,12 +1073,14 @@ pub fn run_realtime(
         .iter()
         .find(|f| matches!(f.target, Target::Gps | Target::Imu))
     {
-        anyhow::bail!(
-            "fault `{}` on `{}` at {} s: the real-time sensors process does not inject sensor faults yet (allowed in a real-time soak: kill, stop, overrun of sensors, rt-controller, plant-sim); use --lockstep",
-            f.kind.name(),
-            f.target,
-            f.t
-        );
+        if opts.scenario.sensors.profile == SensorProfile::Truth {
+            anyhow::bail!(
+                "fault `{}` on `{}` at {} s: --sensors truth publishes the sampled true state, there is no GPS or IMU to fault (allowed: an emulated profile, e.g. --sensors paper)",
+                f.kind.name(),
+                f.target,
+                f.t
+            );
+        }
     }
     opts.overrun_windows = cfg
         .faults

@@ -14,14 +14,16 @@ use msgs::{
     ProcessKind, RunControl, StateMeasurement, TruthState, GPS_POS_VALID, GPS_VEL_VALID,
 };
 use nalgebra::Vector3;
+use rt_controller::estimator::GpsReading;
 use rt_controller::process::{self, exit, ChildArgs, ProcessReport, StopFlag, TopicStats};
 use rt_controller::rt::now_ns;
+use sensors::faults::{FaultSchedule, SensorFaultInjector};
 use sensors::{
     GpsEmulator, ImuEmulator, MeasurementConfig, SensorProfile, SensorsConfig, TrueKinematics,
     TruthSampler,
 };
 use serde::{Deserialize, Serialize};
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, VecDeque};
 use std::path::PathBuf;
 
 const NAME: &str = "sensors";
@@ -54,6 +56,10 @@ struct ScenarioPart {
     measurement: MeasurementConfig,
     #[serde(default)]
     sensors: SensorsConfig,
+    /// GPS and IMU faults are injected here (`sensors::faults`, as in lockstep); process
+    /// faults are the supervisor's.
+    #[serde(default)]
+    faults: Vec<sensors::faults::Fault>,
 }
 #[derive(Debug, Deserialize)]
 struct VehiclePart {
@@ -73,12 +79,17 @@ struct SensorsExtra {
     profile: String,
     imu_published: u64,
     gps_published: u64,
+    /// Samples a scheduled sensor fault altered or dropped.
+    imu_faulted: u64,
+    gps_faulted: u64,
     measured_published: u64,
     gps_produced: u64,
     gps_dropped: u64,
     gps_outage_skipped: u64,
     /// GPS samples discarded when a restarted process fast-forwarded its emulator.
     gps_fast_forwarded: u64,
+    /// Delayed fixes dropped because the hold-back queue was full.
+    gps_delay_overflow: u64,
     send_errors: u64,
 }
 
@@ -114,8 +125,15 @@ enum Emulation {
         gps: GpsEmulator,
         imu_every: u64,
         gps_period: f64,
+        faults: SensorFaultInjector,
+        /// Fixes a `delayed` fault holds back: (delivery time, reading), in order.
+        late_gps: VecDeque<(f64, GpsReading)>,
     },
 }
+
+/// Fixes a `delayed` fault can hold back at once (10 Hz × the longest delay the schedule
+/// allows, 10 s, with margin); beyond it the oldest is dropped rather than allocating.
+const LATE_GPS_CAPACITY: usize = 128;
 
 fn main() {
     std::process::exit(run());
@@ -160,6 +178,13 @@ fn run() -> i32 {
         return exit::CONFIG;
     }
     let step_ns = (step * 1e9).round() as u64;
+    let schedule = FaultSchedule {
+        faults: sc.faults.clone(),
+    };
+    if let Err(e) = schedule.validate() {
+        eprintln!("{NAME}: scenario faults: {e}");
+        return exit::CONFIG;
+    }
     let profile = sc.sensors.profile;
     let emulation = match profile {
         SensorProfile::Truth => steps_of(1.0 / sc.controller.rate_hz, step, "controller.rate_hz")
@@ -176,6 +201,8 @@ fn run() -> i32 {
                     gps_period: gps_cfg.period_s,
                     gps: GpsEmulator::new(gps_cfg, sc.seed),
                     imu_every,
+                    faults: SensorFaultInjector::new(&schedule, sc.seed),
+                    late_gps: VecDeque::with_capacity(LATE_GPS_CAPACITY),
                 }
             })
         }
@@ -295,6 +322,8 @@ fn run() -> i32 {
                         gps,
                         imu_every,
                         gps_period,
+                        faults,
+                        late_gps,
                     } => {
                         if first && m.t > *gps_period {
                             // A restarted process: skip the samples of the time it missed
@@ -306,7 +335,19 @@ fn run() -> i32 {
                         }
                         gps.tick(m.t, &kin);
                         while let Some(g) = gps.poll(m.t) {
-                            let valid_ns = start_ns as f64 + g.stamp * 1e9;
+                            if let Some((reading, delay)) = faults.gps(g.reading()) {
+                                if late_gps.len() == LATE_GPS_CAPACITY {
+                                    late_gps.pop_front();
+                                    x.gps_delay_overflow += 1;
+                                }
+                                late_gps.push_back((m.t + delay, reading));
+                            }
+                        }
+                        while late_gps.front().is_some_and(|(due, _)| *due <= m.t + 1e-12) {
+                            let Some((_, r)) = late_gps.pop_front() else {
+                                break;
+                            };
+                            let valid_ns = start_ns as f64 + r.stamp * 1e9;
                             let msg = GpsSample {
                                 header: Header::new(
                                     run_id,
@@ -314,8 +355,8 @@ fn run() -> i32 {
                                     valid_ns.round().max(1.0) as u64,
                                     now_ns(),
                                 ),
-                                pos_ned: g.position.into(),
-                                vel_ned: g.velocity.into(),
+                                pos_ned: r.position.into(),
+                                vel_ned: r.velocity.into(),
                                 valid: GPS_POS_VALID | GPS_VEL_VALID,
                                 reserved: [0; 7],
                             };
@@ -325,9 +366,12 @@ fn run() -> i32 {
                                 Err(_) => x.send_errors += 1,
                             }
                         }
+                        x.gps_faulted = faults.gps_altered;
                         if k >= next_k {
                             next_k = (k / *imu_every + 1) * *imu_every;
-                            let s = imu.sample(m.t, &kin);
+                            let ranges = (imu.config().gyro.range, imu.config().accel.range);
+                            let s = faults.imu(imu.sample(m.t, &kin), ranges);
+                            x.imu_faulted = faults.imu_altered;
                             let msg = ImuSample {
                                 header: Header::new(run_id, imu_seq, m.header.stamp_ns, now_ns()),
                                 gyro: s.gyro.into(),
