@@ -920,12 +920,13 @@ impl ControllerTask {
             && self.failsafe_cycles_now <= hold_cycles
             && self.last_out.is_some();
         // Position lost, attitude and dead reckoning still good: the law flies on, holding.
+        // A cycle whose sample is late holds the newest command, as in normal flight (falling
+        // through to the descent law for one late sample gave the position hold up for good:
+        // the vehicle was then flown by the level descent and drifted with the wind).
         let holding_position = self.failsafe.is_active()
             && self.reason == FailsafeReason::GpsInvalid
             && fresh
-            && self.may_hold_position(time_since_gps)
-            && stepped
-            && self.last_step == Some(index);
+            && self.may_hold_position(time_since_gps);
         if holding {
             // The last command's thrust with the trim's torques: the law's instantaneous
             // torques carry its noise (0.4 N·m peaks on the paper sensors, against a steady
@@ -941,8 +942,12 @@ impl ControllerTask {
             self.counters.failsafe_cycles += 1;
         } else if let (true, Some(out)) = (holding_position, self.last_out) {
             forces = out.rotor_forces;
-            self.note_trim(&forces);
-            mode = ControllerMode::PositionHold;
+            mode = if stepped && self.last_step == Some(index) {
+                self.note_trim(&forces);
+                ControllerMode::PositionHold
+            } else {
+                ControllerMode::Hold
+            };
             motor_mode = MotorMode::Failsafe;
             self.counters.failsafe_cycles += 1;
             self.counters.position_hold_cycles += 1;
@@ -1270,16 +1275,27 @@ pub(crate) mod tests {
         cycles: u64,
         gps_lost: impl Fn(u64) -> bool,
     ) -> Vec<ControllerTelemetry> {
+        fly_hover_late(task, cycles, gps_lost, |_| false)
+    }
+
+    /// As `fly_hover`; the IMU sample of a cycle with `late(k)` arrives with the next one.
+    fn fly_hover_late(
+        task: &mut ControllerTask,
+        cycles: u64,
+        gps_lost: impl Fn(u64) -> bool,
+        late: impl Fn(u64) -> bool,
+    ) -> Vec<ControllerTelemetry> {
         let mut out = Vec::new();
+        let mut pending: Vec<ImuSample> = Vec::new();
         for k in 0..cycles {
             // Real samples never repeat bit for bit (the gate rejects a repeat as frozen).
             let w = (k as f64 * 0.37).sin() * 1e-3;
-            let imu = [ImuSample {
+            pending.push(ImuSample {
                 header: Header::new(1, k, T0 + k * P, T0 + k * P + 300_000),
                 accel: [w, -w, -9.81 + w],
                 mag: [0.5, 0.0, 0.866],
                 ..ImuSample::default()
-            }];
+            });
             let gps = [GpsSample {
                 header: Header::new(1, k, T0 + k * P, T0 + k * P + 200_000),
                 pos_ned: [w, -w, -1.0 + w],
@@ -1287,6 +1303,11 @@ pub(crate) mod tests {
                 valid: msgs::GPS_POS_VALID | msgs::GPS_VEL_VALID,
                 reserved: [0; 7],
             }];
+            let imu: Vec<ImuSample> = if late(k) {
+                Vec::new()
+            } else {
+                std::mem::take(&mut pending)
+            };
             let mut inp = input(k, &[]);
             inp.imu = &imu;
             if k % 10 == 0 && !gps_lost(k) {
@@ -1351,6 +1372,34 @@ pub(crate) mod tests {
         assert_eq!(task.counters.failsafe_entries, 1);
         assert_eq!(task.counters.failsafe_exits, 1);
         assert_eq!(task.counters.position_hold_cycles, (left - entered) as u64);
+    }
+
+    #[test]
+    fn a_late_sample_during_the_position_hold_holds_the_command_and_keeps_the_hold() {
+        let mut task = ControllerTask::new(hover_config(), 1, T0, false).expect("task");
+        // Fixes stop from 3 s; around the entry (3.4 s) and later, samples arrive a cycle late.
+        let late = |k: u64| (338..346).contains(&k) || k % 37 == 0;
+        let tel = fly_hover_late(&mut task, 1200, |k| (300..800).contains(&k), late);
+        let entered = tel.iter().position(|t| t.failsafe == 1).expect("entered");
+        let left = entered
+            + tel[entered..]
+                .iter()
+                .position(|t| t.failsafe == 0)
+                .expect("left");
+        assert!((800..=820).contains(&left), "left at cycle {left}");
+        let modes: Vec<u8> = tel[entered..left].iter().map(|t| t.mode).collect();
+        assert!(
+            modes
+                .iter()
+                .all(|m| *m == ControllerMode::PositionHold as u8
+                    || *m == ControllerMode::Hold as u8),
+            "{modes:?}"
+        );
+        assert!(
+            modes.contains(&(ControllerMode::Hold as u8)),
+            "no late cycle in the hold"
+        );
+        assert_eq!(task.counters.failsafe_exits, 1);
     }
 
     #[test]
