@@ -303,6 +303,9 @@ pub struct ControllerTask {
     /// The set-point the law holds while the position is lost (the estimate where it was lost,
     /// the mission's heading then).
     position_hold: Option<Vector4<f64>>,
+    /// The failsafe in progress suspends the mission: the law holds position (GPS lost, or a
+    /// deadline escalation: the machine is late, the state is still good).
+    hold_wanted: bool,
     /// Low-passed torque inputs (u2, u3, u4) of the law's applied commands: the failsafe's
     /// feed-forward (`FailsafeSensing::trim_torque`).
     trim_torque: Vector3<f64>,
@@ -377,6 +380,7 @@ impl ControllerTask {
             clean_cycles: 0,
             last_out: None,
             position_hold: None,
+            hold_wanted: false,
             trim_torque: Vector3::zeros(),
             next_instant: 0,
             last_step: None,
@@ -671,7 +675,7 @@ impl ControllerTask {
         let Some(m) = measurement else {
             return;
         };
-        let setpoint = if valid {
+        let setpoint = if valid && !self.hold_wanted {
             self.position_hold = None;
             self.cfg.setpoint_at(t)
         } else if self.started && self.may_hold_position(time_since_gps) {
@@ -705,11 +709,10 @@ impl ControllerTask {
         self.counters.law_steps += 1;
     }
 
-    /// The law may fly on dead reckoning: estimates (not sampled truth), within the hold time
-    /// after the GPS timeout, and not after the descent law has flown the vehicle.
+    /// The law may hold the position (on dead reckoning when the GPS is lost): within the hold
+    /// time after the GPS timeout, and not after the descent law has flown the vehicle.
     fn may_hold_position(&self, time_since_gps: f64) -> bool {
-        self.cfg.source == MeasurementSource::Estimator
-            && self.cfg.position_hold_s > 0.0
+        self.cfg.position_hold_s > 0.0
             && !self.descended
             && time_since_gps <= self.cfg.estimator.gps_timeout_s + self.cfg.position_hold_s
     }
@@ -860,6 +863,10 @@ impl ControllerTask {
                 });
             self.failsafe.engage(z, w);
             self.reason = wanted;
+            self.hold_wanted = matches!(
+                wanted,
+                FailsafeReason::GpsInvalid | FailsafeReason::DeadlineEscalation
+            );
             self.fresh_streak = 0;
             self.failsafe_cycles_now = 0;
             self.descended = false;
@@ -890,6 +897,7 @@ impl ControllerTask {
             if self.fresh_streak >= self.cfg.recovery_cycles && recoverable {
                 self.failsafe.disengage();
                 self.reason = FailsafeReason::None;
+                self.hold_wanted = false;
                 self.counters.failsafe_exits += 1;
                 // If the descent law flew the vehicle, the ESOs were fed the law's commands
                 // while other forces acted: their disturbance and derivative estimates are off
@@ -924,7 +932,10 @@ impl ControllerTask {
         // through to the descent law for one late sample gave the position hold up for good:
         // the vehicle was then flown by the level descent and drifted with the wind).
         let holding_position = self.failsafe.is_active()
-            && self.reason == FailsafeReason::GpsInvalid
+            && matches!(
+                self.reason,
+                FailsafeReason::GpsInvalid | FailsafeReason::DeadlineEscalation
+            )
             && fresh
             && self.may_hold_position(time_since_gps);
         if holding {
@@ -1255,6 +1266,35 @@ pub(crate) mod tests {
     }
 
     #[test]
+    fn an_escalation_holds_the_position_with_the_law() {
+        // The machine is late, the state is good: the mission is suspended, the law holds.
+        let mut task = ControllerTask::new(hover_config(), 1, T0, false).expect("task");
+        let _ = fly_hover_late(&mut task, 0..300, |_| false, |_| false);
+        task.escalate();
+        let mut modes = Vec::new();
+        for k in 300..340 {
+            let tel = fly_hover_late(&mut task, k..k + 1, |_| false, |_| false);
+            task.note_deadline(false);
+            modes.push((tel[0].failsafe, tel[0].mode, tel[0].failsafe_reason));
+        }
+        assert_eq!(
+            modes[0],
+            (
+                1,
+                ControllerMode::PositionHold as u8,
+                FailsafeReason::DeadlineEscalation as u8
+            )
+        );
+        let left = modes.iter().position(|m| m.0 == 0).expect("left");
+        assert!(left >= 5, "left after {left} cycles");
+        assert!(modes[..left]
+            .iter()
+            .all(|m| m.1 == ControllerMode::PositionHold as u8));
+        assert_eq!(task.counters.position_hold_cycles, left as u64);
+        assert_eq!(task.counters.failsafe_exits, 1);
+    }
+
+    #[test]
     fn estimator_mode_without_gps_goes_to_failsafe_after_the_timeout() {
         let mut task =
             ControllerTask::new(config(MeasurementSource::Estimator), 1, T0, false).expect("task");
@@ -1275,19 +1315,19 @@ pub(crate) mod tests {
         cycles: u64,
         gps_lost: impl Fn(u64) -> bool,
     ) -> Vec<ControllerTelemetry> {
-        fly_hover_late(task, cycles, gps_lost, |_| false)
+        fly_hover_late(task, 0..cycles, gps_lost, |_| false)
     }
 
     /// As `fly_hover`; the IMU sample of a cycle with `late(k)` arrives with the next one.
     fn fly_hover_late(
         task: &mut ControllerTask,
-        cycles: u64,
+        cycles: std::ops::Range<u64>,
         gps_lost: impl Fn(u64) -> bool,
         late: impl Fn(u64) -> bool,
     ) -> Vec<ControllerTelemetry> {
         let mut out = Vec::new();
         let mut pending: Vec<ImuSample> = Vec::new();
-        for k in 0..cycles {
+        for k in cycles {
             // Real samples never repeat bit for bit (the gate rejects a repeat as frozen).
             let w = (k as f64 * 0.37).sin() * 1e-3;
             pending.push(ImuSample {
@@ -1379,7 +1419,7 @@ pub(crate) mod tests {
         let mut task = ControllerTask::new(hover_config(), 1, T0, false).expect("task");
         // Fixes stop from 3 s; around the entry (3.4 s) and later, samples arrive a cycle late.
         let late = |k: u64| (338..346).contains(&k) || k % 37 == 0;
-        let tel = fly_hover_late(&mut task, 1200, |k| (300..800).contains(&k), late);
+        let tel = fly_hover_late(&mut task, 0..1200, |k| (300..800).contains(&k), late);
         let entered = tel.iter().position(|t| t.failsafe == 1).expect("entered");
         let left = entered
             + tel[entered..]
