@@ -1418,7 +1418,7 @@ pub(crate) mod tests {
     fn a_late_sample_during_the_position_hold_holds_the_command_and_keeps_the_hold() {
         let mut task = ControllerTask::new(hover_config(), 1, T0, false).expect("task");
         // Fixes stop from 3 s; around the entry (3.4 s) and later, samples arrive a cycle late.
-        let late = |k: u64| (338..346).contains(&k) || k % 37 == 0;
+        let late = |k: u64| (338..346).contains(&k) || k.is_multiple_of(37);
         let tel = fly_hover_late(&mut task, 0..1200, |k| (300..800).contains(&k), late);
         let entered = tel.iter().position(|t| t.failsafe == 1).expect("entered");
         let left = entered

@@ -58,7 +58,9 @@ struct PlantExtra {
     stale_cycles: u64,
     /// Scenario time of the first stale event (s).
     first_stale_at_s: Option<f64>,
-    /// Scenario times of the first stale events (s).
+    /// Scenario times of the newest `STALE_TIMES` stale events (s), oldest first (a soak on a
+    /// noisy host has over a hundred; keeping only the first 16 hid the one a fault check
+    /// looked for).
     stale_at_s: Vec<f64>,
     ground_contacts: u64,
     steps: u64,
@@ -70,6 +72,23 @@ struct PlantExtra {
     /// Sensor sample's stamp → the command computed from it received by the plant (read by
     /// the plant cycle after its wake-up), per command received (ns).
     imu_to_plant: HistogramSummary,
+}
+
+/// Stale-event times kept (a ring: the newest).
+const STALE_TIMES: usize = 256;
+
+/// The ring's entries oldest first, after `count` writes.
+fn newest_in_order(ring: &[f64], count: u64) -> Vec<f64> {
+    let n = ring.len();
+    if (count as usize) <= n {
+        return ring[..count as usize].to_vec();
+    }
+    let start = (count % n as u64) as usize;
+    ring[start..]
+        .iter()
+        .chain(&ring[..start])
+        .copied()
+        .collect()
 }
 
 fn main() {
@@ -183,7 +202,7 @@ fn run() -> i32 {
     let mut stale = false;
     let mut truth_seq = 0u64;
     let mut published_initial = false;
-    let mut stale_at = [0.0f64; 16];
+    let mut stale_at = [0.0f64; STALE_TIMES];
     let mut health_seq = 0u64;
     let mut stop_requested = false;
     let health_every = (1_000_000_000 / step_ns).max(1);
@@ -222,9 +241,7 @@ fn run() -> i32 {
             };
             if is_stale {
                 if !stale {
-                    if (x.stale_events as usize) < stale_at.len() {
-                        stale_at[x.stale_events as usize] = t_now;
-                    }
+                    stale_at[(x.stale_events % STALE_TIMES as u64) as usize] = t_now;
                     x.stale_events += 1;
                     x.first_stale_at_s.get_or_insert(t_now);
                 }
@@ -318,7 +335,7 @@ fn run() -> i32 {
     }
     // ---- after the loop ----
     x.ground_contacts = plant.ground_contacts;
-    x.stale_at_s = stale_at[..(x.stale_events as usize).min(stale_at.len())].to_vec();
+    x.stale_at_s = newest_in_order(&stale_at, x.stale_events);
     x.steps = steps;
     x.final_state = plant.state().as_slice().to_vec();
     x.imu_to_plant = HistogramSummary::of(&imu_to_plant);
@@ -340,4 +357,19 @@ fn run() -> i32 {
         eprintln!("{NAME}: cannot write report: {e}");
     }
     exit::OK
+}
+
+#[cfg(test)]
+mod tests {
+    use super::newest_in_order;
+
+    #[test]
+    fn the_ring_keeps_the_newest_times_oldest_first() {
+        let mut ring = [0.0; 4];
+        for k in 0..6u64 {
+            ring[(k % 4) as usize] = k as f64;
+        }
+        assert_eq!(newest_in_order(&ring, 6), vec![2.0, 3.0, 4.0, 5.0]);
+        assert_eq!(newest_in_order(&[7.0, 8.0, 0.0, 0.0], 2), vec![7.0, 8.0]);
+    }
 }
