@@ -609,10 +609,10 @@ mod tests {
             assert_eq!(MotorMode::from_u8(m as u8), Some(m));
         }
         assert_eq!(MotorMode::from_u8(3), None);
-        for m in 0..6 {
+        for m in 0..7 {
             assert_eq!(ControllerMode::from_u8(m).map(|x| x as u8), Some(m));
         }
-        assert_eq!(ControllerMode::from_u8(6), None);
+        assert_eq!(ControllerMode::from_u8(7), None);
         for r in 0..4 {
             assert_eq!(FailsafeReason::from_u8(r).map(|x| x as u8), Some(r));
         }
