@@ -293,7 +293,7 @@ fn paper_sensors_after_a_sensors_kill() {
 /// always in this VM's noisy phases (a CI run lost the vehicle after one, with host stalls of
 /// up to 48 ms around it); the lockstep tests assert the recovery where timing is exact.
 #[test]
-#[ignore = "intermittent on this VM: every reaction was in time in every run, but in 1 of 4 runs (one CI, three local) the vehicle was lost before the IMU fault, during a GPS-fault position hold under host stalls; run with --ignored, see the session 3 note"]
+#[ignore = "intermittent on this VM: every reaction was in time in every run, but 1 of 3 local runs of this version had a tracking violation before the IMU fault (not yet diagnosed), and the CI run of an earlier version lost the vehicle 4 s after a 0.3 s NaN IMU under host stalls; run with --ignored, see docs/soak.md"]
 fn sensor_faults_in_real_time_get_their_reactions() {
     let _g = serial();
     let d = tempfile::tempdir().expect("tempdir");
