@@ -368,3 +368,49 @@ fn a_lasting_stuck_gps_failsafe_descends_at_the_commanded_rate() {
         "not descending: {w_mean} m/s"
     );
 }
+
+/// IMU losses of 0.3 and 0.5 s, every kind, at mission times across the disturbance schedule
+/// (moments switch on at 10, 20 and 30 s): the vehicle must be back within 1 m of the
+/// reference 2.5 s after the loss, in every cell. Ignored because it does not hold yet: a
+/// loss that starts at the 20 s step (a 0.09 N·m pitch moment appears while the controller
+/// is blind) tilts the vehicle ~0.75 rad in 0.3 s, the failsafe's attitude PD (ω = 4 rad/s)
+/// takes ~1 s to level it, the estimate after blind flight is off (0.2 rad, 2 m/s, 0.9 m) and
+/// the law restarted on it loses the vehicle. docs/soak.md, "Not yet covered".
+#[test]
+#[ignore = "known failing: 6 of 48 cells (every kind, IMU loss at the 20 s disturbance step) lose the vehicle; see docs/soak.md"]
+fn imu_losses_across_the_disturbance_schedule_are_survived() {
+    let mut lost = Vec::new();
+    let mut grid = String::new();
+    let mut cells = 0;
+    for kind in [FaultKind::Nan, FaultKind::Stuck, FaultKind::Saturated] {
+        for t0 in [12.0, 15.0, 20.0, 25.0, 30.0, 40.0, 45.0, 50.0] {
+            for d in [0.3, 0.5] {
+                let (samples, sim, _, _) = fault_run(Target::Imu, kind, t0, d);
+                let after: Vec<f64> = samples
+                    .iter()
+                    .filter(|s| s.t > t0 + d + 2.5)
+                    .map(|s| {
+                        let e = s.error();
+                        (e[0] * e[0] + e[1] * e[1] + e[2] * e[2]).sqrt()
+                    })
+                    .collect();
+                let worst = after.iter().copied().fold(0.0, f64::max);
+                cells += 1;
+                let ok = sim.diverged_at.is_none() && !after.is_empty() && worst < 1.0;
+                let outcome = match sim.diverged_at {
+                    Some(t) => format!("diverged at {t:.2} s"),
+                    None => format!("{worst:.2} m"),
+                };
+                grid += &format!(
+                    "{kind:?} at {t0} s for {d} s: {outcome}{}\n",
+                    if ok { "" } else { " LOST" }
+                );
+                if !ok {
+                    lost.push(format!("{kind:?}@{t0}/{d}"));
+                }
+            }
+        }
+    }
+    eprintln!("{grid}{} of {cells} cells lost", lost.len());
+    assert!(lost.is_empty(), "lost: {lost:?}");
+}

@@ -70,6 +70,10 @@ fn two_hour_lockstep_soak_with_bad_gps() {
     // One window per 10 s, each a JSON line.
     let lines = std::fs::read_to_string(out.join("soak_windows.jsonl")).expect("windows");
     assert_eq!(lines.lines().count(), 721);
+    // The human report states numbers, not Rust's Option rendering.
+    let md = std::fs::read_to_string(out.join("soak.md")).expect("soak.md");
+    assert!(md.contains("RSS first/last window: "), "{md}");
+    assert!(!md.contains("Some("), "{md}");
 }
 
 #[test]

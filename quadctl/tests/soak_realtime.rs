@@ -102,6 +102,19 @@ fn check(f: &Value, what: &str) -> Option<bool> {
         .as_bool()
 }
 
+/// Every process fault's reaction held, every failsafe is explained (a fault, an outage or a
+/// host stall), no violation, exit 0.
+fn all_faults_ok_and_every_failsafe_explained(r: &Value, o: &Output) {
+    for f in r["process_faults"].as_array().expect("process_faults") {
+        assert_eq!(f["ok"], true, "{f}");
+    }
+    for e in r["failsafe_entries"].as_array().expect("entries") {
+        assert_eq!(e["expected"], true, "{e}");
+    }
+    assert_eq!(r["violations_total"], 0, "{}", r["violations"]);
+    assert_eq!(o.status.code(), Some(0), "{}", text(o));
+}
+
 fn windows(out: &Path) -> Vec<Value> {
     let t = std::fs::read_to_string(out.join("soak_windows.jsonl")).expect("windows");
     t.lines()
@@ -218,15 +231,7 @@ fn sixty_second_realtime_soak_every_process_fault_detected_and_recovered() {
         assert_eq!(check(over, c), Some(true), "{c}: {over}");
     }
     assert!(r["deadline_misses"].as_u64().unwrap_or(0) >= 3, "{r}");
-    for f in faults {
-        assert_eq!(f["ok"], true, "{f}");
-    }
-    // Every failsafe is explained (a fault, an outage or a host stall).
-    for e in r["failsafe_entries"].as_array().expect("entries") {
-        assert_eq!(e["expected"], true, "{e}");
-    }
-    assert_eq!(r["violations_total"], 0, "{}", r["violations"]);
-    assert_eq!(o.status.code(), Some(0), "{}", text(&o));
+    all_faults_ok_and_every_failsafe_explained(&r, &o);
 
     // Windows: 6 full ones and the partial end, flushed, each with the real-time numbers.
     let w = windows(&out);
@@ -259,6 +264,8 @@ fn sixty_second_realtime_soak_every_process_fault_detected_and_recovered() {
     for f in ["soak.md", "timing.json", "timeseries.csv"] {
         assert!(out.join(f).is_file(), "{f}");
     }
+    let md = std::fs::read_to_string(out.join("soak.md")).expect("soak.md");
+    assert!(!md.contains("Some("), "{md}");
     eprintln!(
         "60 s real-time soak: lateness {} tracking p99 {} max {} m, misses {}, stalls {}, leaks {}",
         r["lateness"],
@@ -268,6 +275,61 @@ fn sixty_second_realtime_soak_every_process_fault_detected_and_recovered() {
         r["stall_failsafes"],
         r["leaks"]
     );
+}
+
+/// The process faults the 60 s soak does not inject: kill -9 of the controller (the plant
+/// flies its stale-command action, the supervisor restarts the controller), SIGSTOP of
+/// `sensors` for 0.3 s and of `plant-sim` for 0.2 s (both leave the controller without IMU:
+/// IMU-stale failsafe within 3 periods, left after SIGCONT). Each at a mission time away from
+/// the disturbance steps (10 and 20 s of the 30 s mission): a blind 0.3 s across a step is
+/// not survived yet (docs/soak.md, "Not yet covered").
+#[test]
+fn kill_of_the_controller_and_stops_of_sensors_and_plant_are_detected_and_recovered() {
+    let _g = serial();
+    let d = tempfile::tempdir().expect("tempdir");
+    let out = d.path().join("soak");
+    let faults = r#"
+[[faults]]
+t = 5.0
+target = "rt-controller"
+kind = "kill"
+
+[[faults]]
+t = 15.0
+target = "sensors"
+kind = "stop"
+duration = 0.3
+
+[[faults]]
+t = 25.0
+target = "plant-sim"
+kind = "stop"
+duration = 0.2
+"#;
+    let o = run(&soak_args(d.path(), &out, faults, "truth", "40s"));
+    let r = report(&out);
+    eprintln!("{}", text(&o));
+    assert_eq!(r["mode"], "real-time");
+    assert_eq!(r["completed"], true, "{}", text(&o));
+    assert_eq!(r["non_finite_samples"], 0);
+    let faults = r["process_faults"].as_array().expect("process_faults");
+    assert_eq!(faults.len(), 3);
+    let kill = &faults[0];
+    for c in ["restarted", "back on track"] {
+        assert_eq!(check(kill, c), Some(true), "{c}: {kill}");
+    }
+    assert_eq!(r["restarts"]["rt-controller"], 1, "{}", r["restarts"]);
+    for stop in &faults[1..] {
+        assert_eq!(stop["kind"], "stop");
+        for c in [
+            "imu-stale failsafe within 3 periods",
+            "failsafe left on fresh valid data",
+            "back on track",
+        ] {
+            assert_eq!(check(stop, c), Some(true), "{c}: {stop}");
+        }
+    }
+    all_faults_ok_and_every_failsafe_explained(&r, &o);
 }
 
 /// The same kill with the `paper` IMU/GPS: the estimator must re-initialize from the first

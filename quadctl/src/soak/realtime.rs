@@ -20,6 +20,7 @@
 
 use super::config::{self, ReactionLimits, SoakConfig};
 use super::monitor::{SoakMonitor, SoakReport, WindowReport};
+use super::writer::or_na;
 use super::{proc_stats, writer, RECOVERY_S};
 use crate::lockstep::Sample;
 use crate::realtime::recorder::Recorder;
@@ -472,10 +473,10 @@ impl RtSoak {
                 let track = (e[0] * e[0] + e[1] * e[1] + e[2] * e[2]).sqrt();
                 p.tracking_at_recovery = Some((s.t, track));
             }
-            // IMU-stale deadline: kill or stop of the sensors: no cycle past it without the
-            // failsafe.
+            // IMU-stale deadline: kill or stop of the sensors, stop of the plant (the
+            // sensors sample its state): no cycle past it without the failsafe.
             let deadline = at + 4.0 * self.period;
-            if p.f.target == Target::Sensors
+            if starves_the_imu(&p.f)
                 && p.failsafe_at.is_none()
                 && p.missed_deadline_at.is_none()
                 && s.t > deadline
@@ -907,8 +908,8 @@ impl RtSoak {
                     t_end,
                     "leak",
                     format!(
-                        "{} (pid {}): RSS growth {:?} KiB (allowed < {RSS_LEAK_KIB}), fd growth {:?} (allowed 0) after {WARMUP_WINDOWS} warm-up windows",
-                        l.process, l.pid, l.rss_growth_kib, l.fd_growth
+                        "{} (pid {}): RSS growth {} KiB (allowed < {RSS_LEAK_KIB}), fd growth {} (allowed 0) after {WARMUP_WINDOWS} warm-up windows",
+                        l.process, l.pid, or_na(l.rss_growth_kib), or_na(l.fd_growth)
                     ),
                 );
             }
@@ -930,6 +931,11 @@ fn write_final(dir: &Path, _w: &mut writer::SoakWriter, r: &RtSoakReport) -> Res
     crate::report::write_atomic(dir, "soak.json", &serde_json::to_vec_pretty(r)?)?;
     crate::report::write_atomic(dir, "soak.md", markdown(r).as_bytes())?;
     Ok(())
+}
+
+/// Faults after which the controller gets no IMU data: the IMU-stale deadline applies.
+fn starves_the_imu(f: &Fault) -> bool {
+    f.target == Target::Sensors || (f.target == Target::PlantSim && f.kind == FaultKind::Stop)
 }
 
 fn outcome_of(f: &Fault, opts: &RunOptions, sc: &Scenario, period: f64) -> ProcessFaultOutcome {
@@ -978,7 +984,8 @@ fn outcome_of(f: &Fault, opts: &RunOptions, sc: &Scenario, period: f64) -> Proce
                 }
                 expected.push("controller resumes, skipped periods and gaps counted".into());
             }
-            if t == Target::Sensors && f.duration > 3.0 * period {
+            // A stopped plant stops the sensors' input too: the same reaction.
+            if matches!(t, Target::Sensors | Target::PlantSim) && f.duration > 3.0 * period {
                 checks.push(Check::new("imu-stale failsafe within 3 periods"));
                 checks.push(Check::new("failsafe left on fresh valid data"));
                 expected.push("IMU-stale failsafe, left after SIGCONT".into());
@@ -1165,16 +1172,16 @@ pub fn markdown(r: &RtSoakReport) -> String {
         out += "| process (pid) | windows | RSS after warm-up → last (KiB) | growth | fds | fd growth | ok |\n|---|---|---|---|---|---|---|\n";
         for l in &r.leaks {
             out += &format!(
-                "| {} ({}) | {} | {:?} → {:?} | {:?} | {:?} → {:?} | {:?} | {} |\n",
+                "| {} ({}) | {} | {} → {} | {} | {} → {} | {} | {} |\n",
                 l.process,
                 l.pid,
                 l.windows,
-                l.rss_kib_baseline,
-                l.rss_kib_last,
-                l.rss_growth_kib,
-                l.fds_baseline,
-                l.fds_last,
-                l.fd_growth,
+                or_na(l.rss_kib_baseline),
+                or_na(l.rss_kib_last),
+                or_na(l.rss_growth_kib),
+                or_na(l.fds_baseline),
+                or_na(l.fds_last),
+                or_na(l.fd_growth),
                 match l.ok {
                     Some(true) => "yes",
                     Some(false) => "NO",

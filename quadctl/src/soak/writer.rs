@@ -112,6 +112,11 @@ impl SoakWriter {
     }
 }
 
+/// A number, or "n/a" where it was not measured (a report is for people, not `Some(…)`).
+pub fn or_na<T: std::fmt::Display>(v: Option<T>) -> String {
+    v.map_or_else(|| "n/a".to_string(), |v| v.to_string())
+}
+
 pub fn markdown(r: &SoakReport) -> String {
     let mut out = format!(
         "# Soak report: {} ({} mode, seed {})\n\n{} of {} s simulated in {:.1} s wall, {} cycles, {} windows, {}.\n\n",
@@ -178,8 +183,12 @@ pub fn markdown(r: &SoakReport) -> String {
         out += "\n";
     }
     out += &format!(
-        "RSS first/last window: {:?} / {:?} KiB (growth after warm-up {:?} KiB); open fds {:?} / {:?}.\n",
-        r.rss_kib_first_window, r.rss_kib_last_window, r.rss_growth_kib_after_warmup, r.open_fds_first_window, r.open_fds_last_window
+        "RSS first/last window: {} / {} KiB (growth after warm-up {} KiB); open fds {} / {}.\n",
+        or_na(r.rss_kib_first_window),
+        or_na(r.rss_kib_last_window),
+        or_na(r.rss_growth_kib_after_warmup),
+        or_na(r.open_fds_first_window),
+        or_na(r.open_fds_last_window)
     );
     for v in r.violations.iter().take(20) {
         out += &format!("- violation at {:.2} s: {} — {}\n", v.t, v.kind, v.detail);
