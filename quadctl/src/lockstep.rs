@@ -90,6 +90,12 @@ impl Sample {
         diff(&self.reference, &self.output())
     }
 
+    /// |position − χ1| (m): the soak's tracking error.
+    pub fn tracking_error_m(&self) -> f64 {
+        let e = self.error();
+        (e[0] * e[0] + e[1] * e[1] + e[2] * e[2]).sqrt()
+    }
+
     /// Tracking error against the raw step set-point.
     pub fn error_raw(&self) -> [f64; 4] {
         diff(&self.setpoint, &self.output())

@@ -242,10 +242,7 @@ fn imu_faults_are_left_and_tracking_comes_back() {
             let worst = samples
                 .iter()
                 .filter(|s| s.t >= left + 2.0)
-                .map(|s| {
-                    let e = s.error();
-                    (e[0] * e[0] + e[1] * e[1] + e[2] * e[2]).sqrt()
-                })
+                .map(Sample::tracking_error_m)
                 .fold(0.0, f64::max);
             assert!(worst < 1.0, "{kind:?}: tracking {worst} m after recovery");
         }
@@ -307,10 +304,7 @@ fn a_stuck_gps_holds_the_position_on_dead_reckoning() {
     let worst = samples
         .iter()
         .filter(|x| x.t >= left)
-        .map(|x| {
-            let e = x.error();
-            (e[0] * e[0] + e[1] * e[1] + e[2] * e[2]).sqrt()
-        })
+        .map(Sample::tracking_error_m)
         .fold(0.0, f64::max);
     assert!(worst < 1.0, "tracking {worst} m after the hold");
 }
@@ -389,10 +383,7 @@ fn imu_losses_across_the_disturbance_schedule_are_survived() {
                 let after: Vec<f64> = samples
                     .iter()
                     .filter(|s| s.t > t0 + d + 2.5)
-                    .map(|s| {
-                        let e = s.error();
-                        (e[0] * e[0] + e[1] * e[1] + e[2] * e[2]).sqrt()
-                    })
+                    .map(Sample::tracking_error_m)
                     .collect();
                 let worst = after.iter().copied().fold(0.0, f64::max);
                 cells += 1;

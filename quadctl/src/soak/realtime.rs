@@ -469,9 +469,7 @@ impl RtSoak {
             }
             let recover_by = at + p.f.duration + self.restart_delay_s + KILL_RECOVERY_S;
             if s.t >= recover_by && p.tracking_at_recovery.is_none() {
-                let e = s.error();
-                let track = (e[0] * e[0] + e[1] * e[1] + e[2] * e[2]).sqrt();
-                p.tracking_at_recovery = Some((s.t, track));
+                p.tracking_at_recovery = Some((s.t, s.tracking_error_m()));
             }
             // IMU-stale deadline: kill or stop of the sensors, stop of the plant (the
             // sensors sample its state): no cycle past it without the failsafe.
@@ -933,7 +931,8 @@ fn write_final(dir: &Path, _w: &mut writer::SoakWriter, r: &RtSoakReport) -> Res
     Ok(())
 }
 
-/// Faults after which the controller gets no IMU data: the IMU-stale deadline applies.
+/// Faults after which the controller gets no IMU data, so the IMU-stale deadline applies: a
+/// kill or stop of `sensors`, and a stop of `plant-sim` (the sensors sample its state).
 fn starves_the_imu(f: &Fault) -> bool {
     f.target == Target::Sensors || (f.target == Target::PlantSim && f.kind == FaultKind::Stop)
 }
@@ -943,7 +942,7 @@ fn outcome_of(f: &Fault, opts: &RunOptions, sc: &Scenario, period: f64) -> Proce
     let mut expected = Vec::new();
     match (f.kind, f.target) {
         (FaultKind::Kill, t) => {
-            if t == Target::Sensors {
+            if starves_the_imu(f) {
                 checks.push(Check::new("imu-stale failsafe within 3 periods"));
                 expected.push(format!(
                     "IMU-stale failsafe by kill + {:.0} ms (controller time)",
@@ -984,8 +983,7 @@ fn outcome_of(f: &Fault, opts: &RunOptions, sc: &Scenario, period: f64) -> Proce
                 }
                 expected.push("controller resumes, skipped periods and gaps counted".into());
             }
-            // A stopped plant stops the sensors' input too: the same reaction.
-            if matches!(t, Target::Sensors | Target::PlantSim) && f.duration > 3.0 * period {
+            if starves_the_imu(f) && f.duration > 3.0 * period {
                 checks.push(Check::new("imu-stale failsafe within 3 periods"));
                 checks.push(Check::new("failsafe left on fresh valid data"));
                 expected.push("IMU-stale failsafe, left after SIGCONT".into());
