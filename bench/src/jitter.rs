@@ -1,8 +1,8 @@
 //! Measurement 3: wake-up lateness of the product's periodic RT loop against `cyclictest`.
 //!
-//! Our side is `rt_controller::rt::RtLoop` (absolute `clock_nanosleep` to each boundary,
+//! Our side is `rt_runtime::RtLoop` (absolute `clock_nanosleep` to each boundary,
 //! deadline monitor) with an empty body, in a `quad-bench loop` child set up by
-//! `rt::apply` exactly as a product process is. cyclictest runs with the same interval,
+//! `rt_runtime::apply` exactly as a product process is. cyclictest runs with the same interval,
 //! priority, CPU, memory lock and number of loops. Lateness is `woke − scheduled`, the
 //! cyclictest definition, in both.
 //!
@@ -15,9 +15,7 @@
 
 use crate::proto::RtGrant;
 use crate::stats::{Buckets, SparseUs, UsBuckets};
-use rt_controller::rt::{
-    self, MonitorConfig, OverrunInjector, PeriodicTimer, RtConfig, RtError, RtLoop,
-};
+use rt_runtime::{MonitorConfig, OverrunInjector, PeriodicTimer, RtConfig, RtError, RtLoop};
 use serde::{Deserialize, Serialize};
 use std::io::Write as _;
 
@@ -87,12 +85,12 @@ pub fn run_loop(p: &LoopParams) -> Result<LoopOutcome, RtError> {
             ..RtConfig::default()
         },
     };
-    let status = rt::apply(&cfg)?;
+    let status = rt_runtime::apply(&cfg)?;
     let mut us = UsBuckets::new(MAX_TRACKED_US);
     let mut lp = RtLoop::new(
         PeriodicTimer::new(p.period_ns)?,
         MonitorConfig {
-            escalation: rt::EscalationAction::Warn,
+            escalation: rt_runtime::EscalationAction::Warn,
             ..MonitorConfig::new(p.period_ns)
         },
         OverrunInjector::disabled(),

@@ -231,7 +231,7 @@ pub fn describe() -> MachineInfo {
     let num = |p: &str| read(p).and_then(|s| s.parse::<i64>().ok());
     let runtime = num("/proc/sys/kernel/sched_rt_runtime_us");
     let period = num("/proc/sys/kernel/sched_rt_period_us");
-    let cpus_online = rt_controller::rt::config::online_cpus();
+    let cpus_online = rt_runtime::config::online_cpus();
     let kernel_exe = fs::read_link("/proc/thread-self/exe")
         .ok()
         .map(|p| p.display().to_string());

@@ -2,13 +2,13 @@
 //! prefixed by [`RESULT_PREFIX`]; a readiness line prefixed by [`READY_PREFIX`] where the
 //! parent must wait for set-up.
 
-use rt_controller::rt::RtStatus;
+use rt_runtime::RtStatus;
 use serde::{Deserialize, Serialize};
 
 pub const READY_PREFIX: &str = "QB-READY ";
 pub const RESULT_PREFIX: &str = "QB-RESULT ";
 
-/// What the OS granted a child's measuring thread (a serde copy of `rt::RtStatus`).
+/// What the OS granted a child's measuring thread (a serde copy of `rt_runtime::RtStatus`).
 #[derive(Debug, Clone, PartialEq, Eq, Default, Serialize, Deserialize)]
 pub struct RtGrant {
     pub sched_fifo: bool,

@@ -13,13 +13,14 @@
 //! controller fills the caches first; after it, every sample is kept.
 
 use crate::stats::{new_hist, Hist, Summary};
+use control_core::config::ConfigError;
+use control_core::controller::ControllerKind;
+use control_core::estimator::Estimator;
+use control_core::{AdrcController, ControlInput, Controller, FlController};
 use nalgebra::Vector3;
-use plant_sim::{dynamics, Plant, Scenario};
-use rt_controller::config::ConfigError;
-use rt_controller::controller::ControllerKind;
-use rt_controller::estimator::Estimator;
-use rt_controller::rt::now_ns;
-use rt_controller::{AdrcController, ControlInput, Controller, FlController};
+use plant_sim::{dynamics, Plant};
+use rt_runtime::now_ns;
+use scenario::Scenario;
 use sensors::{GpsEmulator, ImuEmulator, SensorProfile, TrueKinematics};
 use serde::{Deserialize, Serialize};
 
@@ -108,12 +109,7 @@ fn pass(
     let mut ctrl = build_controller(scenario, kind)?;
     let params = scenario.vehicle;
     let step = scenario.plant.step_s;
-    let mut plant = Plant::new(
-        params,
-        scenario.disturbance_schedule(),
-        scenario.initial_state(),
-        step,
-    );
+    let mut plant = scenario.plant();
     let ctrl_steps = steps_of(design.period, step, "controller.rate_hz")?;
     let imu_cfg = scenario.sensors.imu_config();
     let imu_steps = steps_of(1.0 / imu_cfg.rate_hz, step, "sensors.imu.rate_hz")?;

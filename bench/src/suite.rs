@@ -16,9 +16,9 @@ use crate::sensor_actuator::SensorToActuator;
 use crate::stats::{merge, new_hist, Hist, Ratios, Summary, UsBuckets};
 use crate::step_cost::{self, StepCostConfig};
 use crate::throughput::{self, LockstepOutcome};
-use plant_sim::Scenario;
-use rt_controller::config::ConfigError;
-use rt_controller::rt::now_ns;
+use control_core::config::ConfigError;
+use rt_runtime::now_ns;
+use scenario::Scenario;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 use thiserror::Error;
@@ -888,7 +888,7 @@ pub fn run(
             cfg.quad_bench.display()
         )));
     }
-    if !rt_controller::rt::config::PRIORITY_RANGE.contains(&cfg.priority) {
+    if !rt_runtime::config::PRIORITY_RANGE.contains(&cfg.priority) {
         return Err(SuiteError::Setup(format!(
             "priority {}: allowed 1..=99",
             cfg.priority

@@ -2,8 +2,8 @@
 //! a_y = a_z = 0.4 N from 20 s and 30 s, moments 0.1 sin(0.1 t) N·m from 10/20/30 s, all off at
 //! 60 s). Forces are NED, moments body axes.
 
+use crate::airframe::Aero;
 use nalgebra::Vector3;
-use rt_controller::model::Aero;
 use serde::{Deserialize, Serialize};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]

@@ -1,8 +1,8 @@
 //! The corrected model (MATH.md §1): state x y z φ θ ψ u v w p q r (NED position, ZYX Euler
 //! angles, NED velocity, body rates), inputs u1..u4 of eq. (3).
 
+use crate::airframe::{self, Aero, Airframe};
 use nalgebra::{SVector, Vector3, Vector4};
-use rt_controller::model::{self, Aero, VehicleParams};
 
 /// 12-state plant vector: `[x, y, z, roll, pitch, yaw, u, v, w, p, q, r]`.
 pub type PlantState = SVector<f64, 12>;
@@ -36,13 +36,13 @@ pub fn at_rest(position: [f64; 3], yaw: f64) -> PlantState {
 }
 
 /// Time derivative of the plant state for generalized inputs u = (u1, u2, u3, u4).
-pub fn derivative(p: &VehicleParams, s: &PlantState, u: &Vector4<f64>, aero: &Aero) -> PlantState {
+pub fn derivative(p: &Airframe, s: &PlantState, u: &Vector4<f64>, aero: &Aero) -> PlantState {
     let e = euler(s);
     let w = rates(s);
     let (pr, qr, rr) = (w[0], w[1], w[2]);
-    let n = model::rotation(&e).column(2).into_owned();
+    let n = airframe::rotation(&e).column(2).into_owned();
     let acc = (aero.force - n * u[0]) / p.mass + Vector3::new(0.0, 0.0, p.g);
-    let er = model::euler_rates(&e, &w);
+    let er = airframe::euler_rates(&e, &w);
     let pd = ((p.iy - p.iz) * qr * rr + aero.moment[0] + p.d * u[1]) / p.ix;
     let qd = ((p.iz - p.ix) * pr * rr + aero.moment[1] + p.d * u[2]) / p.iy;
     let rd = ((p.ix - p.iy) * pr * qr + aero.moment[2] + u[3]) / p.iz;
@@ -57,7 +57,7 @@ pub fn derivative(p: &VehicleParams, s: &PlantState, u: &Vector4<f64>, aero: &Ae
 }
 
 /// Rotor forces clipped to what the rotors can produce, [0, f_max].
-pub fn clip_forces(p: &VehicleParams, f: &[f64; 4]) -> [f64; 4] {
+pub fn clip_forces(p: &Airframe, f: &[f64; 4]) -> [f64; 4] {
     f.map(|fi| {
         if fi.is_finite() {
             fi.clamp(0.0, p.f_max)
@@ -71,7 +71,7 @@ pub fn clip_forces(p: &VehicleParams, f: &[f64; 4]) -> [f64; 4] {
 /// from this plant: u1 = ζ, ζ' = ξ, ξ' = τ1, u2..u4 = τ2..τ4. Used to check b(x) + Δ(x)τ against
 /// the plant itself.
 pub fn extended_derivative(
-    p: &VehicleParams,
+    p: &Airframe,
     x: &SVector<f64, 14>,
     tau: &Vector4<f64>,
     aero: &Aero,

@@ -1,14 +1,18 @@
-//! The quadcopter plant: the corrected 12-state model of MATH.md §1 driven by four rotor forces
-//! (clipped to [0, f_max] as physics does), fixed-step RK4, the paper's aerodynamic disturbance
-//! schedule, a ground plane, and the scenario files that describe a run.
+//! The simulated quadcopter, owned by the simulator: its true rigid body ([`airframe`]), the
+//! corrected 12-state model of MATH.md §1 driven by four rotor forces (clipped to [0, f_max] as
+//! physics does), fixed-step RK4, the aerodynamic disturbance schedule and a ground plane.
+//! Depends on neither the controller nor the sensors (a test reads `cargo metadata` to keep it
+//! so); the scenario files that describe a whole run are the `scenario` crate's.
 
+pub mod airframe;
 pub mod disturbance;
 pub mod dynamics;
 pub mod plant;
 pub mod rk4;
-pub mod scenario;
+pub mod setup;
 
+pub use airframe::{Aero, Airframe};
 pub use disturbance::{Channel, Disturbance, DisturbanceSchedule, Profile};
 pub use dynamics::PlantState;
 pub use plant::Plant;
-pub use scenario::{Scenario, ScenarioError};
+pub use setup::{InitialConfig, PlantConfig, PlantSetup};

@@ -1,15 +1,15 @@
 //! The plant as a stepping object: RK4 at a fixed step with the rotor forces held over it, the
 //! disturbances evaluated at every RK4 stage time, and a ground plane at z = 0.
 
+use crate::airframe::{self, Aero, Airframe};
 use crate::disturbance::DisturbanceSchedule;
 use crate::dynamics::{self, PlantState};
 use crate::rk4::rk4_step;
 use nalgebra::Vector4;
-use rt_controller::model::{self, Aero, VehicleParams};
 
 #[derive(Debug, Clone)]
 pub struct Plant {
-    params: VehicleParams,
+    params: Airframe,
     disturbances: DisturbanceSchedule,
     state: PlantState,
     t: f64,
@@ -23,7 +23,7 @@ pub struct Plant {
 
 impl Plant {
     pub fn new(
-        params: VehicleParams,
+        params: Airframe,
         disturbances: DisturbanceSchedule,
         initial: PlantState,
         step_s: f64,
@@ -52,7 +52,7 @@ impl Plant {
         self.step_s
     }
 
-    pub fn params(&self) -> &VehicleParams {
+    pub fn params(&self) -> &Airframe {
         &self.params
     }
 
@@ -63,7 +63,7 @@ impl Plant {
     /// Advances one step with the commanded rotor forces (clipped here, as the rotors would).
     pub fn step(&mut self, commanded: &[f64; 4]) {
         let f = dynamics::clip_forces(&self.params, commanded);
-        let u: Vector4<f64> = model::mix(&self.params, &f);
+        let u: Vector4<f64> = airframe::mix(&self.params, &f);
         self.last_u = u;
         let p = self.params;
         let dist = &self.disturbances;

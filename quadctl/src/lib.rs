@@ -10,3 +10,4 @@ pub mod report;
 pub mod soak;
 pub mod summary;
 pub mod sweep;
+pub mod truth;

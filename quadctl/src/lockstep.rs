@@ -16,21 +16,22 @@
 //!   descent, motors off), recovery and estimator re-initialization are therefore real.
 
 use crate::realtime::setup::controller_task_config;
+use control_core::config::ConfigError;
+use control_core::controller::{wrap_angle, ControllerKind};
+use control_core::estimator::GpsReading;
+use control_core::estimator::{Estimator, EstimatorHealth};
+use control_core::model::FlState;
+use control_core::{AdrcController, ControlInput, Controller, FlController, Measurement};
 use msgs::{
     GpsSample, Header, ImuSample, Inbox, MotorCommand, MotorMode, StateMeasurement, GPS_POS_VALID,
     GPS_VEL_VALID,
 };
 use nalgebra::{Vector3, Vector4};
 use plant_sim::dynamics;
-use plant_sim::{Plant, Scenario};
-use rt_controller::config::ConfigError;
-use rt_controller::controller::{wrap_angle, ControllerKind};
-use rt_controller::estimator::GpsReading;
-use rt_controller::estimator::{Estimator, EstimatorHealth};
-use rt_controller::model::{self, FlState};
+use plant_sim::Plant;
 use rt_controller::node::{DEFAULT_PHASE_US, MAX_INPUT_AGE_NS};
 use rt_controller::task::{ControllerTask, CycleInput, CycleOutput};
-use rt_controller::{AdrcController, ControlInput, Controller, FlController, Measurement};
+use scenario::Scenario;
 use sensors::faults::SensorFaultInjector;
 use sensors::{GpsEmulator, ImuEmulator, SensorProfile, TrueKinematics, TruthSampler};
 use std::time::Instant;
@@ -238,8 +239,8 @@ impl TaskDrive {
 pub struct TaskStats {
     pub counters: rt_controller::task::TaskCounters,
     /// IMU / GPS samples the estimator's gate rejected, by class.
-    pub imu_gate: rt_controller::estimator::RejectCounts,
-    pub gps_gate: rt_controller::estimator::RejectCounts,
+    pub imu_gate: control_core::estimator::RejectCounts,
+    pub gps_gate: control_core::estimator::RejectCounts,
     /// IMU / GPS messages the controller's inboxes refused (invalid content or stale stamp).
     pub imu_inbox_rejected: u64,
     pub gps_inbox_rejected: u64,
@@ -266,7 +267,7 @@ pub struct Lockstep {
     scenario: Scenario,
     kind: ControllerKind,
     ctrl: Box<dyn Controller>,
-    params: rt_controller::VehicleParams,
+    params: control_core::VehicleParams,
     schedule: plant_sim::DisturbanceSchedule,
     plant: Plant,
     source: Source,
@@ -304,7 +305,7 @@ impl Lockstep {
         let params = scenario.vehicle;
         let schedule = scenario.disturbance_schedule();
         let step = scenario.plant.step_s;
-        let plant = Plant::new(params, schedule.clone(), scenario.initial_state(), step);
+        let plant = scenario.plant();
         let ctrl_steps = steps_of(design.period, step, "controller.rate_hz")?;
         let source = match (mode, scenario.sensors.profile) {
             (LockstepMode::Task, profile) => {
@@ -792,14 +793,14 @@ pub fn run_with(
 
 #[allow(clippy::too_many_arguments)]
 fn record(
-    params: &rt_controller::VehicleParams,
+    params: &control_core::VehicleParams,
     schedule: &plant_sim::DisturbanceSchedule,
     t: f64,
     s: &plant_sim::PlantState,
     m: &Measurement,
     position_valid: bool,
     setpoint: &Vector4<f64>,
-    out: &rt_controller::ControlOutput,
+    out: &control_core::ControlOutput,
 ) -> Sample {
     let fl_state = FlState {
         euler: dynamics::euler(s),
@@ -807,7 +808,7 @@ fn record(
         zeta: out.zeta,
         xi: out.xi,
     };
-    let b_true = model::b_vector(params, &fl_state, &schedule.aero(t));
+    let b_true = crate::truth::true_b(params, &fl_state, &schedule.aero(t));
     let mut measured = [0.0; 9];
     measured[0..3].copy_from_slice(m.position.as_slice());
     measured[3..6].copy_from_slice(m.velocity.as_slice());
@@ -830,7 +831,7 @@ fn record(
 
 /// A control sample of task mode, from the task's telemetry and command.
 fn task_sample(
-    params: &rt_controller::VehicleParams,
+    params: &control_core::VehicleParams,
     schedule: &plant_sim::DisturbanceSchedule,
     t: f64,
     s: &plant_sim::PlantState,
@@ -843,7 +844,7 @@ fn task_sample(
         zeta: tel.zeta,
         xi: tel.xi,
     };
-    let b_true = model::b_vector(params, &fl_state, &schedule.aero(t));
+    let b_true = crate::truth::true_b(params, &fl_state, &schedule.aero(t));
     let mut measured = [0.0; 9];
     measured[0..3].copy_from_slice(&tel.position);
     measured[3..6].copy_from_slice(&tel.velocity);

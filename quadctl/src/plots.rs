@@ -8,10 +8,10 @@
 
 use crate::lockstep::{RunRecord, Sample};
 use anyhow::{Context, Result};
-use plant_sim::Scenario;
+use control_core::controller::ControllerKind;
 use plotters::coord::Shift;
 use plotters::prelude::*;
-use rt_controller::controller::ControllerKind;
+use scenario::Scenario;
 use std::ops::Range;
 use std::path::{Path, PathBuf};
 

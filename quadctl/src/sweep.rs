@@ -4,9 +4,9 @@
 
 use crate::lockstep;
 use crate::summary::ControllerSummary;
-use plant_sim::Scenario;
-use rt_controller::config::ConfigError;
-use rt_controller::controller::ControllerKind;
+use control_core::config::ConfigError;
+use control_core::controller::ControllerKind;
+use scenario::Scenario;
 use serde::Serialize;
 
 #[derive(Debug, Clone, Serialize)]
@@ -78,8 +78,8 @@ pub fn eso_designs(
     base: &Scenario,
     profile: sensors::SensorProfile,
 ) -> Result<Vec<DesignRow>, ConfigError> {
-    use rt_controller::config::EsoDesign;
-    use rt_controller::poles::Pole;
+    use control_core::config::EsoDesign;
+    use control_core::poles::Pole;
     let mut cases: Vec<(String, sensors::SensorProfile, EsoDesign, f64, f64)> = vec![(
         "paper ESO (order 5 on y), scale 1".into(),
         sensors::SensorProfile::Truth,

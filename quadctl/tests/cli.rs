@@ -2,7 +2,7 @@
 //! message naming the field and the allowed range, exit code 2, no panic, and an existing
 //! run's data is never deleted.
 
-use plant_sim::scenario::PAPER_TOML;
+use scenario::PAPER_TOML;
 use std::path::Path;
 use std::process::{Command, Output};
 

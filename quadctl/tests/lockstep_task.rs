@@ -1,10 +1,10 @@
 //! The task-driven lockstep (the controller process's `ControllerTask` fed simulated messages)
 //! against the direct composition, and its reactions to IMU faults.
 
-use plant_sim::Scenario;
+use control_core::controller::ControllerKind;
 use quadctl::lockstep::{run_with, Lockstep, LockstepMode, RunRecord, Sample};
 use quadctl::soak::{ReactionLimits, SoakConfig};
-use rt_controller::controller::ControllerKind;
+use scenario::Scenario;
 use sensors::faults::{Fault, FaultKind, FaultSchedule, Target};
 use sensors::SensorProfile;
 

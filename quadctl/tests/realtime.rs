@@ -35,7 +35,7 @@ fn quadctl_bin() -> PathBuf {
 
 /// The paper scenario cut to `duration` seconds (set-points at 2 s (z) and 5 s (x) stay).
 fn scenario(dir: &Path, duration: f64) -> PathBuf {
-    let text = plant_sim::scenario::PAPER_TOML.replacen(
+    let text = scenario::PAPER_TOML.replacen(
         "duration_s = 80.0",
         &format!("duration_s = {duration:.1}"),
         1,

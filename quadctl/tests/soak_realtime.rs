@@ -34,8 +34,7 @@ fn quadctl_bin() -> PathBuf {
 
 /// The paper scenario cut to 30 s: the soak loops it (mission period 30 s).
 fn scenario(dir: &Path) -> PathBuf {
-    let text =
-        plant_sim::scenario::PAPER_TOML.replacen("duration_s = 80.0", "duration_s = 30.0", 1);
+    let text = scenario::PAPER_TOML.replacen("duration_s = 80.0", "duration_s = 30.0", 1);
     assert!(text.contains("duration_s = 30.0"));
     let p = dir.join("short30.toml");
     std::fs::write(&p, text).expect("write scenario");

@@ -7,8 +7,6 @@
 //! buffers; iceoryx2's receive and loan/send use pre-allocated shared memory, and over
 //! `msgs::Transport` the per-loan handle comes from the pool `msgs::publisher` filled).
 
-use crate::process::{health, TopicStats};
-use crate::rt::{now_ns, sleep_until_ns, MonitorCounters, Wake};
 use crate::task::{ControllerTask, CycleInput, CycleOutput, MeasurementSource};
 use msgs::iceoryx2::node::Node;
 use msgs::iceoryx2::port::publisher::Publisher;
@@ -19,6 +17,8 @@ use msgs::{
     Inbox, Message, MotorCommand, ProcessKind, RunControl, ServiceError, ServiceNames,
     StateMeasurement, Topic,
 };
+use rt_runtime::process::{health, TopicStats};
+use rt_runtime::{now_ns, sleep_until_ns, MonitorCounters, Wake};
 
 /// Capacity of each drain buffer: the topic's subscriber buffer, so one drain empties it.
 const IMU_CAP: usize = 64;

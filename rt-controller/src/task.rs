@@ -11,15 +11,17 @@
 //! then and then the IMU sample of that step. The sensors process publishes in exactly that
 //! order, so merging the drained IMU and GPS samples by their publication stamp replays it.
 
-use crate::config::{ConfigError, ControllerConfig};
-use crate::controller::{ControlInput, ControlOutput, Controller, ControllerKind, Measurement};
-use crate::estimator::config::GpsNoise;
-use crate::estimator::{Estimator, EstimatorConfig, GpsReading, ImuReading, RejectCounts};
-use crate::failsafe::{Failsafe, FailsafeConfig, FailsafePhase, FailsafeSensing};
-use crate::model::VehicleParams;
-pub use crate::setpoint::SetpointChange;
-use crate::stall::StallLedger;
-use crate::{AdrcController, FlController};
+use control_core::config::{ConfigError, ControllerConfig};
+use control_core::controller::{
+    ControlInput, ControlOutput, Controller, ControllerKind, Measurement,
+};
+use control_core::estimator::config::GpsNoise;
+use control_core::estimator::{Estimator, EstimatorConfig, GpsReading, ImuReading, RejectCounts};
+use control_core::failsafe::{Failsafe, FailsafeConfig, FailsafePhase, FailsafeSensing};
+use control_core::model::VehicleParams;
+pub use control_core::setpoint::SetpointChange;
+use control_core::stall::StallLedger;
+use control_core::{AdrcController, FlController};
 use msgs::{
     ControllerMode, ControllerTelemetry, FailsafeReason, GpsSample, Header, ImuSample,
     MotorCommand, MotorMode, StateMeasurement,
@@ -203,7 +205,7 @@ impl ControllerTaskConfig {
     /// within the mission period when the mission repeats).
     pub fn setpoint_at(&self, t: f64) -> Vector4<f64> {
         let p = self.initial_position;
-        crate::setpoint::setpoint_at(
+        control_core::setpoint::setpoint_at(
             Vector4::new(p[0], p[1], p[2], self.initial_yaw),
             &self.setpoints,
             self.mission_period_s,
@@ -719,7 +721,7 @@ impl ControllerTask {
 
     /// Low-passes the torque part of a command the law flew (time constant `TRIM_TAU_S`).
     fn note_trim(&mut self, forces: &[f64; 4]) {
-        let u = crate::model::mix(&self.cfg.vehicle, forces);
+        let u = control_core::model::mix(&self.cfg.vehicle, forces);
         let torque = Vector3::new(u[1], u[2], u[3]);
         if torque.iter().all(|v| v.is_finite()) {
             let a = (self.period_s / TRIM_TAU_S).min(1.0);
@@ -943,10 +945,13 @@ impl ControllerTask {
             // torques carry its noise (0.4 N·m peaks on the paper sensors, against a steady
             // 0.06 N·m), and held for 0.1 s such a peak alone tips the vehicle 0.3 rad.
             forces = self.last_out.map_or([0.0; 4], |o| {
-                let u1 = crate::model::mix(&self.cfg.vehicle, &o.rotor_forces)[0];
+                let u1 = control_core::model::mix(&self.cfg.vehicle, &o.rotor_forces)[0];
                 let t = self.trim_torque;
-                crate::model::allocate(&self.cfg.vehicle, &Vector4::new(u1, t[0], t[1], t[2]))
-                    .map(|f| f.clamp(0.0, self.cfg.vehicle.f_max))
+                control_core::model::allocate(
+                    &self.cfg.vehicle,
+                    &Vector4::new(u1, t[0], t[1], t[2]),
+                )
+                .map(|f| f.clamp(0.0, self.cfg.vehicle.f_max))
             });
             mode = ControllerMode::Hold;
             motor_mode = MotorMode::Failsafe;

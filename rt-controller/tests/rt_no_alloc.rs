@@ -6,12 +6,12 @@
 //! only (a thread-local gate and thread-local counts), so the harness's own threads and the
 //! other tests running in parallel cannot disturb the count.
 
-use nalgebra::{Vector3, Vector4};
-use rt_controller::rt::{
-    self, DeadlineMonitor, MonitorConfig, OverrunInjector, PeriodicTimer, RtConfig, RtLoop,
-};
-use rt_controller::{
+use control_core::{
     AdrcController, ControlInput, Controller, ControllerConfig, Measurement, VehicleParams,
+};
+use nalgebra::{Vector3, Vector4};
+use rt_runtime::{
+    DeadlineMonitor, MonitorConfig, OverrunInjector, PeriodicTimer, RtConfig, RtLoop,
 };
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
@@ -104,7 +104,7 @@ fn counter_sees_a_deliberate_allocation() {
 #[test]
 fn rt_cycle_path_allocates_nothing() {
     // Set-up (allocation allowed): no privileges needed with priority None.
-    let status = rt::apply(&RtConfig::default()).expect("rt setup");
+    let status = rt_runtime::apply(&RtConfig::default()).expect("rt setup");
     let design = ControllerConfig::paper()
         .design(&VehicleParams::PAPER, "controller")
         .expect("paper design");
@@ -134,7 +134,7 @@ fn rt_cycle_path_allocates_nothing() {
             let wake = timer.wait_next();
             let out = ctrl.step(black_box(&input));
             acc += out.rotor_forces[0];
-            let exec = rt::now_ns().saturating_sub(wake.woke_ns);
+            let exec = rt_runtime::now_ns().saturating_sub(wake.woke_ns);
             let verdict = monitor.record(&wake, exec, Some(wake.lateness_ns + 1_000));
             black_box(verdict);
             if i % 1000 == 0 {
@@ -214,8 +214,8 @@ fn gated<R>(f: impl FnOnce() -> R) -> (Counts, R) {
 const RUN: u64 = 0xa110c;
 
 fn controller_task(start: u64) -> rt_controller::task::ControllerTask {
-    use rt_controller::estimator::EstimatorConfig;
-    use rt_controller::failsafe::FailsafeConfig;
+    use control_core::estimator::EstimatorConfig;
+    use control_core::failsafe::FailsafeConfig;
     use rt_controller::task::{ControllerTask, ControllerTaskConfig, GpsSheet, MeasurementSource};
     let cfg = ControllerTaskConfig {
         controller_kind: "adrc".into(),
@@ -275,7 +275,7 @@ fn controller_node_cycle_with_iceoryx2_io_allocates_nothing() {
         ServiceNames, Transport, GPS_POS_VALID, GPS_VEL_VALID,
     };
     use rt_controller::node::ControllerNode;
-    use rt_controller::rt::Wake;
+    use rt_runtime::Wake;
 
     const P: u64 = 10_000_000;
     const START: u64 = 1_000_000_000;

@@ -12,8 +12,8 @@
 //! ```
 
 use crate::noise::Stream;
+use control_core::estimator::{GpsReading, ImuReading};
 use nalgebra::Vector3;
-use rt_controller::estimator::{GpsReading, ImuReading};
 use serde::{Deserialize, Serialize};
 use std::fmt;
 

@@ -78,9 +78,9 @@ impl GpsConfig {
 
     /// The receiver's total 1σ errors as a data sheet states them (white and slow parts
     /// together), floored at 1 cm and 1 cm/s: what an estimator should assume.
-    pub fn noise_sheet(&self) -> rt_controller::estimator::config::GpsNoise {
+    pub fn noise_sheet(&self) -> control_core::estimator::config::GpsNoise {
         let total = |w: f64, gm: f64| (w * w + gm * gm).sqrt().max(0.01);
-        rt_controller::estimator::config::GpsNoise {
+        control_core::estimator::config::GpsNoise {
             position_std_h: total(self.position_std_h, self.gauss_markov_std_h),
             position_std_v: total(self.position_std_v, self.gauss_markov_std_v),
             velocity_std: self.velocity_std.max(0.01),
@@ -104,8 +104,8 @@ pub struct GpsSample {
 
 impl GpsSample {
     /// What the receiver tells the estimator (the delivery time is the emulator's business).
-    pub fn reading(&self) -> rt_controller::estimator::GpsReading {
-        rt_controller::estimator::GpsReading {
+    pub fn reading(&self) -> control_core::estimator::GpsReading {
+        control_core::estimator::GpsReading {
             stamp: self.stamp,
             position: self.position,
             velocity: self.velocity,

@@ -4,8 +4,8 @@
 
 use crate::noise::{quantize3, Stream};
 use crate::truth::TrueKinematics;
+use control_core::model::rotation;
 use nalgebra::Vector3;
-use rt_controller::model::rotation;
 use serde::{Deserialize, Serialize};
 
 /// One inertial channel (gyro, accelerometer or magnetometer).
@@ -77,7 +77,7 @@ impl ImuConfig {
 }
 
 /// One IMU sample: the estimator's reading type (stamp = time of validity).
-pub type ImuSample = rt_controller::estimator::ImuReading;
+pub type ImuSample = control_core::estimator::ImuReading;
 
 #[derive(Debug, Clone)]
 struct Channel {

@@ -3,8 +3,8 @@
 //! lockstep reproduction's `--sensors truth`).
 
 use crate::noise::NoisyChannel;
+use control_core::Measurement;
 use nalgebra::Vector3;
-use rt_controller::Measurement;
 use serde::{Deserialize, Serialize};
 
 /// What the plant really does at an instant.

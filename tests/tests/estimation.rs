@@ -1,14 +1,14 @@
 //! The controllers on estimates (sensors + hybrid observer), lockstep: observer accuracy,
 //! latency compensation, GPS outage, closed-loop bounds, bad sensor data, determinism.
 
+use control_core::controller::ControllerKind;
+use control_core::estimator::config::GpsNoise;
+use control_core::estimator::{Estimator, EstimatorConfig, GpsReading, ImuReading};
 use nalgebra::Vector3;
-use plant_sim::Scenario;
 use quadctl::lockstep::{self, RunRecord};
 use quadctl::report;
 use quadctl::summary::{ControllerSummary, EstimationStats};
-use rt_controller::controller::ControllerKind;
-use rt_controller::estimator::config::GpsNoise;
-use rt_controller::estimator::{Estimator, EstimatorConfig, GpsReading, ImuReading};
+use scenario::Scenario;
 use sensors::SensorProfile;
 
 fn on(profile: SensorProfile) -> Scenario {

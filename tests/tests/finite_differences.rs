@@ -3,9 +3,12 @@
 //! b(x) + Δ(x) τ must equal finite-difference 4th derivatives of x, y, z and the 2nd of ψ.
 
 use nalgebra::{SVector, Vector3, Vector4};
+mod common;
+
+use common::{airframe_of, load_of};
+use control_core::model::{self, Aero, FlState, VehicleParams};
 use plant_sim::dynamics;
 use plant_sim::rk4::rk4_step;
-use rt_controller::model::{self, Aero, FlState, VehicleParams};
 
 /// splitmix64: a tiny seeded generator, enough for test inputs.
 struct Rng(u64);
@@ -103,6 +106,7 @@ fn random_state(rng: &mut Rng) -> SVector<f64, 14> {
 #[test]
 fn b_plus_delta_tau_equals_finite_differences_of_the_plant() {
     let p = VehicleParams::PAPER;
+    let frame = airframe_of(&p);
     let dt = 1e-4;
     let steps = 8000;
     let lag = 20; // h = 2e-3
@@ -128,7 +132,12 @@ fn b_plus_delta_tau_equals_finite_differences_of_the_plant() {
                 let t = k as f64 * dt;
                 // τ evaluated at every stage time, never held over a step.
                 x = rk4_step(t, &x, dt, |tt, xx| {
-                    dynamics::extended_derivative(&p, xx, &input.at(tt), &aero(case, tt))
+                    dynamics::extended_derivative(
+                        &frame,
+                        xx,
+                        &input.at(tt),
+                        &load_of(&aero(case, tt)),
+                    )
                 });
                 traj.push(x);
             }
@@ -136,7 +145,12 @@ fn b_plus_delta_tau_equals_finite_differences_of_the_plant() {
                 let _dbg = format!("{case:?} {mask:?}");
                 let deriv = |i: usize| {
                     let t = i as f64 * dt;
-                    dynamics::extended_derivative(&p, &traj[i], &input.at(t), &aero(case, t))
+                    dynamics::extended_derivative(
+                        &frame,
+                        &traj[i],
+                        &input.at(t),
+                        &load_of(&aero(case, t)),
+                    )
                 };
                 let d: Vec<SVector<f64, 14>> = (-2i64..=2)
                     .map(|j| deriv((k as i64 + j * lag as i64) as usize))

@@ -2,8 +2,11 @@
 //! (sympy, MATH.md §9): b, Δ, Δ⁻¹, det, the plant derivative, the solve and the rotor forces.
 
 use nalgebra::{SVector, Vector3, Vector4};
+mod common;
+
+use common::{airframe_of, load_of};
+use control_core::model::{self, Aero, FlState, VehicleParams};
 use plant_sim::dynamics;
-use rt_controller::model::{self, Aero, FlState, VehicleParams};
 use serde_json::Value;
 
 const TOL: f64 = 1e-9;
@@ -111,7 +114,7 @@ fn model_matches_reference_vectors() {
                 &mut worst,
             );
             // det relative to its own size (|det| ~ 1e6, so the max(|ref|, 1) floor is moot).
-            let xdot = dynamics::extended_derivative(&p, &x, &tau, &a);
+            let xdot = dynamics::extended_derivative(&airframe_of(&p), &x, &tau, &load_of(&a));
             check("xdot", xdot.as_slice(), &arr(&e["xdot"]), &mut worst);
             let hd = b + d * tau;
             check(

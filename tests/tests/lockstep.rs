@@ -1,10 +1,10 @@
 //! Closed-loop acceptance in lockstep: physics oracles at hover and the paper scenario.
 
+use control_core::controller::ControllerKind;
 use plant_sim::disturbance::{Channel, Disturbance, Profile};
-use plant_sim::Scenario;
 use quadctl::lockstep::{self, RunRecord};
 use quadctl::summary::ControllerSummary;
-use rt_controller::controller::ControllerKind;
+use scenario::Scenario;
 
 fn hover_with(channel: Channel, value: f64) -> Scenario {
     let mut s = Scenario::paper();

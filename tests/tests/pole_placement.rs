@@ -1,12 +1,12 @@
 //! Pole placement: the closed-loop, observer and differentiator matrices built from the
 //! scenario have exactly the requested eigenvalues, and the discretized ESOs are stable.
 
+use control_core::config::Design;
+use control_core::differentiator::ld_matrix;
+use control_core::eso::{self, LinearEso};
+use control_core::poles::{self, char_poly, max_relative_mismatch};
 use nalgebra::{Complex, DMatrix};
-use plant_sim::Scenario;
-use rt_controller::config::Design;
-use rt_controller::differentiator::ld_matrix;
-use rt_controller::eso::{self, LinearEso};
-use rt_controller::poles::{self, char_poly, max_relative_mismatch};
+use scenario::Scenario;
 
 const TOL: f64 = 1e-6;
 

@@ -10,7 +10,7 @@ use bench::ipc::{self, IpcParams};
 use bench::jitter::{self, LoopParams};
 use bench::proto::{result_line, READY_PREFIX};
 use clap::{Parser, Subcommand};
-use rt_controller::rt::now_ns;
+use rt_runtime::now_ns;
 use std::io::Read as _;
 use std::process::ExitCode;
 use std::time::Duration;
@@ -96,7 +96,7 @@ fn run(role: Role) -> Result<(), Failure> {
     match role {
         Role::Loop { params } => {
             let p: LoopParams = parse(&params, "LoopParams")?;
-            if !(rt_controller::rt::timer::MIN_PERIOD_NS..=1_000_000_000).contains(&p.period_ns)
+            if !(rt_runtime::timer::MIN_PERIOD_NS..=1_000_000_000).contains(&p.period_ns)
                 || p.cycles == 0
                 || p.cycles > 100_000_000
             {

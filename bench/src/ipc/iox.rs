@@ -9,7 +9,7 @@ use iceoryx2::prelude::*;
 // The product's service type, so the bench measures what the processes use.
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
 use msgs::Transport;
-use rt_controller::rt::{now_ns, PeriodicTimer};
+use rt_runtime::{now_ns, PeriodicTimer};
 use std::time::Duration;
 
 /// Subscriber buffer: 64 samples, the product's IMU / motor topic QoS.
@@ -176,7 +176,7 @@ fn subscriber<T: Stamped>(
             // spinning (nice -20) does not take the CPU time the publisher needs to start —
             // with autogroup scheduling it would starve the whole session, publisher included,
             // which an emulated (qemu-user) publisher then cannot start in time.
-            rt_controller::rt::timer::sleep_until_ns(p.start_ns.saturating_sub(p.period_ns));
+            rt_runtime::timer::sleep_until_ns(p.start_ns.saturating_sub(p.period_ns));
             let mut spins = 0u32;
             while !tally.done() {
                 match sub.receive().map_err(|e| iox_err("receive", e))? {

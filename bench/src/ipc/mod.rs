@@ -19,7 +19,7 @@ pub mod sock;
 
 use crate::proto::RtGrant;
 use crate::stats::{new_hist, Buckets, Hist};
-use rt_controller::rt::{self, RtConfig, RtError};
+use rt_runtime::{RtConfig, RtError};
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
@@ -106,11 +106,11 @@ impl IpcParams {
 
     pub fn validate(&self) -> Result<(), IpcError> {
         let bad = |what: String| Err(IpcError::Params(what));
-        if !(rt::timer::MIN_PERIOD_NS..=1_000_000_000).contains(&self.period_ns) {
+        if !(rt_runtime::timer::MIN_PERIOD_NS..=1_000_000_000).contains(&self.period_ns) {
             return bad(format!(
                 "period_ns = {}: allowed {}..=1000000000",
                 self.period_ns,
-                rt::timer::MIN_PERIOD_NS
+                rt_runtime::timer::MIN_PERIOD_NS
             ));
         }
         if self.count == 0 || self.total() > 10_000_000 {
@@ -271,7 +271,7 @@ pub(crate) fn apply_rt(p: &IpcParams, spinning: bool) -> Result<RtGrant, IpcErro
             ..RtConfig::default()
         },
     };
-    let mut g = RtGrant::from(&rt::apply(&cfg)?);
+    let mut g = RtGrant::from(&rt_runtime::apply(&cfg)?);
     if spinning || p.priority.is_none() {
         // SAFETY: setpriority/getpriority take plain values; who = 0 is the calling thread.
         unsafe {

@@ -4,7 +4,7 @@
 use super::payload::{read_bytes, stamp_bytes};
 use super::{apply_rt, io_err, IpcError, IpcParams, PubOutcome, SubOutcome, Tally, Variant};
 use crate::stats::{new_hist, Buckets};
-use rt_controller::rt::{now_ns, PeriodicTimer};
+use rt_runtime::{now_ns, PeriodicTimer};
 use std::io::ErrorKind;
 use std::net::UdpSocket;
 use std::os::unix::net::UnixDatagram;

@@ -12,10 +12,10 @@ use msgs::{
     open_service, publisher, subscriber, Header, HealthStats, Inbox, MotorCommand, MotorMode,
     ProcessKind, RunControl, TruthState,
 };
-use plant_sim::{Plant, Scenario};
-use rt_controller::process::{self, exit, ChildArgs, ProcessReport, StopFlag, TopicStats};
-use rt_controller::rt::monitor::HistogramSummary;
-use rt_controller::rt::now_ns;
+use plant_sim::{Plant, PlantSetup};
+use rt_runtime::monitor::HistogramSummary;
+use rt_runtime::now_ns;
+use rt_runtime::process::{self, exit, ChildArgs, ProcessReport, StopFlag, TopicStats};
 use serde::Serialize;
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -125,24 +125,21 @@ fn run() -> i32 {
             return exit::CONFIG;
         }
     };
-    let scenario = match Scenario::load(&args.scenario) {
+    let setup = match std::fs::read_to_string(&args.scenario)
+        .map_err(|e| e.to_string())
+        .and_then(|t| PlantSetup::from_toml_str(&t))
+    {
         Ok(s) => s,
         Err(e) => {
-            eprintln!("{NAME}: {e}");
+            eprintln!("{NAME}: scenario {}: {e}", args.scenario.display());
             return exit::CONFIG;
         }
     };
     let c = &args.child;
-    let step_s = scenario.plant.step_s;
+    let step_s = setup.plant.step_s;
     let step_ns = (step_s * 1e9).round() as u64;
-    let params = scenario.vehicle;
-    let hover = [params.hover_thrust() / 4.0; 4];
-    let mut plant = Plant::new(
-        params,
-        scenario.disturbance_schedule(),
-        scenario.initial_state(),
-        step_s,
-    );
+    let hover = [setup.vehicle.hover_thrust() / 4.0; 4];
+    let mut plant = setup.plant();
     let env = match c.run_env() {
         Ok(e) => e,
         Err(e) => {
@@ -207,7 +204,7 @@ fn run() -> i32 {
     let mut stop_requested = false;
     let health_every = (1_000_000_000 / step_ns).max(1);
     let mut injected_flagged = 0u64;
-    let mut imu_to_plant = match rt_controller::rt::monitor::latency_histogram() {
+    let mut imu_to_plant = match rt_runtime::monitor::latency_histogram() {
         Ok(h) => h,
         Err(e) => {
             eprintln!("{NAME}: {e}");

@@ -7,10 +7,10 @@ use anyhow::{Context, Result};
 use bench::suite::{self, SuiteConfig};
 use bench::throughput::LockstepOutcome;
 use clap::Args;
-use plant_sim::Scenario;
+use control_core::controller::ControllerKind;
 use quadctl::lockstep;
 use quadctl::report;
-use rt_controller::controller::ControllerKind;
+use scenario::Scenario;
 use std::path::PathBuf;
 
 /// Benchmarks: controller step cost, lockstep throughput, RT-loop wake-up lateness against

@@ -11,7 +11,7 @@ pub mod sim;
 pub mod soak;
 
 use anyhow::Result;
-use plant_sim::Scenario;
+use scenario::Scenario;
 use std::path::PathBuf;
 
 /// Prints to stdout; a reader that went away (`quadctl … | head`) ends the output quietly

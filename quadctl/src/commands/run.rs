@@ -4,8 +4,8 @@
 
 use anyhow::{bail, Result};
 use clap::Args;
+use control_core::controller::ControllerKind;
 use quadctl::realtime::{self, RunOptions};
-use rt_controller::controller::ControllerKind;
 use std::path::PathBuf;
 
 /// Real-time run (wall-clock time, three processes, SCHED_FIFO controller): writes

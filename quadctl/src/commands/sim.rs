@@ -4,11 +4,11 @@
 use anyhow::Context;
 use anyhow::Result;
 use clap::Args;
-use plant_sim::Scenario;
+use control_core::controller::ControllerKind;
 use quadctl::lockstep::{self, RunRecord};
 use quadctl::report;
 use quadctl::summary::{ControllerSummary, RunSummary};
-use rt_controller::controller::ControllerKind;
+use scenario::Scenario;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -46,9 +46,9 @@ pub fn run(a: SimArgs) -> Result<()> {
     }
     if let Some(e) = &a.eso {
         scenario.controller.eso_design = match e.as_str() {
-            "paper" => rt_controller::config::EsoDesign::Paper,
-            "accel" => rt_controller::config::EsoDesign::Accel,
-            _ => rt_controller::config::EsoDesign::Auto,
+            "paper" => control_core::config::EsoDesign::Paper,
+            "accel" => control_core::config::EsoDesign::Accel,
+            _ => control_core::config::EsoDesign::Auto,
         };
     }
     if let Some(seed) = a.seed {

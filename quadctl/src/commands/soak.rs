@@ -147,7 +147,7 @@ pub fn run(a: SoakArgs) -> Result<()> {
     Ok(())
 }
 
-fn run_realtime(a: &SoakArgs, base: &plant_sim::Scenario, cfg: &SoakConfig) -> Result<()> {
+fn run_realtime(a: &SoakArgs, base: &scenario::Scenario, cfg: &SoakConfig) -> Result<()> {
     let mut scenario = cfg.scenario(base);
     if let Some(p) = &a.sensors {
         scenario.sensors.profile = sensors::SensorProfile::parse(p)

@@ -16,8 +16,8 @@ pub mod versus;
 pub use supervisor::{run, run_with, ChildView, HookAction, RunOutcome, SuperviseHook};
 
 use anyhow::{bail, Result};
-use plant_sim::Scenario;
-use rt_controller::controller::ControllerKind;
+use control_core::controller::ControllerKind;
+use scenario::Scenario;
 use std::path::PathBuf;
 
 /// What `quadctl run` was asked to do. `validate` refuses bad values naming the option.
@@ -65,7 +65,7 @@ impl RunOptions {
             out_dir,
             controller: ControllerKind::Adrc,
             priority: Some(80),
-            cpu: Some(rt_controller::rt::config::online_cpus().saturating_sub(1)),
+            cpu: Some(rt_runtime::config::online_cpus().saturating_sub(1)),
             require_rt: false,
             inject_overrun_every: 0,
             overrun_windows: Vec::new(),
@@ -94,20 +94,20 @@ impl RunOptions {
             }
         }
         if let Some(c) = self.cpu {
-            let n = rt_controller::rt::config::online_cpus();
+            let n = rt_runtime::config::online_cpus();
             if c >= n {
                 bail!("--cpu = {c}: no such CPU online (allowed: 0..={})", n - 1);
             }
         }
-        if self.overrun_windows.len() > rt_controller::rt::overrun::MAX_WINDOWS {
+        if self.overrun_windows.len() > rt_runtime::overrun::MAX_WINDOWS {
             bail!(
                 "overrun windows: {} given (allowed: at most {})",
                 self.overrun_windows.len(),
-                rt_controller::rt::overrun::MAX_WINDOWS
+                rt_runtime::overrun::MAX_WINDOWS
             );
         }
         for (a, l, ms) in &self.overrun_windows {
-            rt_controller::process::parse_overrun_window(&format!("{a}+{l}+{ms}"))
+            rt_runtime::process::parse_overrun_window(&format!("{a}+{l}+{ms}"))
                 .map_err(anyhow::Error::msg)?;
         }
         if self.escalate_after == 0 {

@@ -6,6 +6,9 @@
 
 use crate::lockstep::{RunRecord, Sample};
 use anyhow::{Context, Result};
+use control_core::controller::{wrap_angle, ControllerKind};
+use control_core::model::FlState;
+use control_core::VehicleParams;
 use msgs::iceoryx2::node::Node;
 use msgs::iceoryx2::port::subscriber::Subscriber;
 use msgs::Transport;
@@ -14,10 +17,7 @@ use msgs::{
     Inbox, ProcessKind, ServiceNames, TruthState,
 };
 use plant_sim::DisturbanceSchedule;
-use rt_controller::controller::{wrap_angle, ControllerKind};
-use rt_controller::model::{self, FlState};
-use rt_controller::process::TopicStats;
-use rt_controller::VehicleParams;
+use rt_runtime::process::TopicStats;
 use sensors::SensorProfile;
 use serde::Serialize;
 use std::collections::{BTreeMap, VecDeque};
@@ -332,7 +332,7 @@ impl Recorder {
             zeta: tel.zeta,
             xi: tel.xi,
         };
-        let b_true = model::b_vector(&self.params, &fl_state, &self.schedule.aero(tel.t));
+        let b_true = crate::truth::true_b(&self.params, &fl_state, &self.schedule.aero(tel.t));
         let mut measured = [0.0; 9];
         measured[0..3].copy_from_slice(&tel.position);
         measured[3..6].copy_from_slice(&tel.velocity);

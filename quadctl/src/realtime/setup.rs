@@ -3,10 +3,10 @@
 //! what earlier runs left behind when they were killed.
 
 use anyhow::{Context, Result};
+use control_core::controller::ControllerKind;
 use msgs::{cleanup_dead_nodes, Role, RunEnv};
-use plant_sim::Scenario;
-use rt_controller::controller::ControllerKind;
 use rt_controller::task::{ControllerTaskConfig, GpsSheet, MeasurementSource};
+use scenario::Scenario;
 use sensors::SensorProfile;
 use serde::{Deserialize, Serialize};
 use std::os::unix::fs::{DirBuilderExt, PermissionsExt};
@@ -68,7 +68,7 @@ pub fn new_run_id() -> u64 {
         id
     } else {
         // Fallback: time and pid (unique enough on one machine).
-        rt_controller::rt::now_ns() ^ ((std::process::id() as u64) << 40) | 1
+        rt_runtime::now_ns() ^ ((std::process::id() as u64) << 40) | 1
     }
 }
 

@@ -11,8 +11,8 @@ use msgs::iceoryx2::port::publisher::Publisher;
 use msgs::{
     cleanup_dead_nodes, open_service, publisher, Header, ProcessKind, Role, RunControl, RunEnv,
 };
-use rt_controller::process::exit;
-use rt_controller::rt::{now_ns, sleep_until_ns};
+use rt_runtime::process::exit;
+use rt_runtime::{now_ns, sleep_until_ns};
 use serde_json::{json, Value};
 use std::collections::BTreeMap;
 use std::ffi::OsString;

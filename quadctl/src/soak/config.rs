@@ -1,7 +1,7 @@
 //! What a soak runs: the paper mission looped, the `paper` sensors with the soak's GPS
 //! jitter, dropouts and outages, and the fault schedule.
 
-use plant_sim::Scenario;
+use scenario::Scenario;
 use sensors::faults::{Fault, FaultKind, FaultSchedule, Target};
 use sensors::SensorProfile;
 
@@ -186,7 +186,7 @@ impl ReactionLimits {
     /// period, so that cycle is at most `stale_periods` periods after the fault start (plus
     /// the detection samples beyond the first).
     pub fn imu_fault_reaction(&self, kind: FaultKind) -> f64 {
-        use rt_controller::estimator::gate::{FROZEN_AFTER_REPEATS, SATURATED_AFTER_SAMPLES};
+        use control_core::estimator::gate::{FROZEN_AFTER_REPEATS, SATURATED_AFTER_SAMPLES};
         let n = match kind {
             FaultKind::Stuck => FROZEN_AFTER_REPEATS,
             FaultKind::Saturated => SATURATED_AFTER_SAMPLES,

@@ -15,8 +15,8 @@ pub use monitor::{SoakMonitor, SoakReport, Violation, WindowReport};
 
 use crate::lockstep::{Lockstep, LockstepMode};
 use anyhow::Result;
-use plant_sim::Scenario;
-use rt_controller::controller::ControllerKind;
+use control_core::controller::ControllerKind;
+use scenario::Scenario;
 use std::path::Path;
 use std::time::Instant;
 

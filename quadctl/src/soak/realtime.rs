@@ -28,7 +28,7 @@ use crate::realtime::{self, ChildView, HookAction, RunOptions, SuperviseHook};
 use anyhow::Result;
 use hdrhistogram::Histogram;
 use msgs::{ControllerTelemetry, FailsafeReason, HealthStats, ProcessKind};
-use plant_sim::Scenario;
+use scenario::Scenario;
 use sensors::faults::{Fault, FaultKind, Target};
 use sensors::SensorProfile;
 use serde::Serialize;

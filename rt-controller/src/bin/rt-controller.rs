@@ -1,16 +1,16 @@
 //! `rt-controller`: the controller process of real-time mode. A SCHED_FIFO time-triggered
-//! loop at the scenario's control rate (via `rt::RtLoop`): each cycle drains the IMU/GPS (or
+//! loop at the scenario's control rate (via `rt_runtime::RtLoop`): each cycle drains the IMU/GPS (or
 //! sampled-truth) inbox without blocking, runs the estimator, the control law or the failsafe
 //! (`task::ControllerTask`), and publishes the motor command and the telemetry.
 //!
 //! Started by `quadctl run`, which passes the run's identity and a self-contained controller
-//! configuration (`--config controller.json`). Exit codes: `rt_controller::process::exit`.
+//! configuration (`--config controller.json`). Exit codes: `rt_runtime::process::exit`.
 
 use clap::Parser;
 use rt_controller::node::ControllerNode;
-use rt_controller::process::{self, exit, ChildArgs, ProcessReport, StopFlag};
-use rt_controller::rt::EscalationAction;
 use rt_controller::task::{ControllerTask, ControllerTaskConfig};
+use rt_runtime::process::{self, exit, ChildArgs, ProcessReport, StopFlag};
+use rt_runtime::EscalationAction;
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 
@@ -114,7 +114,7 @@ fn run() -> i32 {
         Ok(s) => s,
         Err(code) => return code,
     };
-    let mut imu_to_command = match rt_controller::rt::monitor::latency_histogram() {
+    let mut imu_to_command = match rt_runtime::monitor::latency_histogram() {
         Ok(h) => h,
         Err(e) => {
             eprintln!("{NAME}: {e}");
@@ -179,7 +179,7 @@ fn run() -> i32 {
             "drain_overflows": ports.drain_overflows(),
             "grace_polls": ports.grace_polls,
             // Newest sensor sample's stamp (IMU, or the sampled truth) → motor command sent.
-            "imu_to_command": rt_controller::rt::monitor::HistogramSummary::of(&imu_to_command),
+            "imu_to_command": rt_runtime::monitor::HistogramSummary::of(&imu_to_command),
         }),
     };
     if let Err(e) = process::write_json(&c.report_path(NAME, "report"), &report) {

@@ -9,14 +9,14 @@
 //! order, so the controller can replay it.
 
 use clap::Parser;
+use control_core::estimator::GpsReading;
 use msgs::{
     open_service, publisher, subscriber, GpsSample, Header, HealthStats, ImuSample, Inbox,
     ProcessKind, RunControl, StateMeasurement, TruthState, GPS_POS_VALID, GPS_VEL_VALID,
 };
 use nalgebra::Vector3;
-use rt_controller::estimator::GpsReading;
-use rt_controller::process::{self, exit, ChildArgs, ProcessReport, StopFlag, TopicStats};
-use rt_controller::rt::now_ns;
+use rt_runtime::now_ns;
+use rt_runtime::process::{self, exit, ChildArgs, ProcessReport, StopFlag, TopicStats};
 use sensors::faults::{FaultSchedule, SensorFaultInjector};
 use sensors::{
     GpsEmulator, ImuEmulator, MeasurementConfig, SensorProfile, SensorsConfig, TrueKinematics,

@@ -5,8 +5,8 @@
 //! Only counts and invariants are asserted: this VM stalls 10–190 ms at random, so a host
 //! stall may add misses (allowed and reported) but can never remove an injected one.
 
-use rt_controller::rt::{
-    self, EscalationAction, MonitorConfig, OverrunInjector, PeriodicTimer, PrivilegeMode, RtConfig,
+use rt_runtime::{
+    EscalationAction, MonitorConfig, OverrunInjector, PeriodicTimer, PrivilegeMode, RtConfig,
     RtError, RtItem, RtLoop, SIMULATE_EPERM_ENV,
 };
 use std::process::Command;
@@ -99,8 +99,8 @@ fn a_stall_is_skipped_not_caught_up_with_a_burst() {
         timer.wait_next();
     }
     let stalled = timer.wait_next();
-    rt::sleep_until_ns(stalled.woke_ns + STALL_NS);
-    let stall_end = rt::now_ns();
+    rt_runtime::sleep_until_ns(stalled.woke_ns + STALL_NS);
+    let stall_end = rt_runtime::now_ns();
 
     let after = timer.wait_next();
     let stalled_periods = STALL_NS / PERIOD_NS; // boundaries that passed during the stall
@@ -135,7 +135,7 @@ fn a_stall_is_skipped_not_caught_up_with_a_burst() {
 fn skipped_periods_reach_the_monitor() {
     let mut l = rt_loop(0, 3, EscalationAction::Warn);
     l.run_cycle(|w| {
-        rt::sleep_until_ns(w.woke_ns + 10 * PERIOD_NS);
+        rt_runtime::sleep_until_ns(w.woke_ns + 10 * PERIOD_NS);
         None
     });
     let (w, _) = l.run_cycle(|_| None);
@@ -147,7 +147,7 @@ fn skipped_periods_reach_the_monitor() {
 #[test]
 fn simulated_eperm_warns_per_item_and_runs() {
     let cfg = RtConfig::realtime(80, Some(0));
-    let st = rt::apply_with(&cfg, PrivilegeMode::SimulateEperm).expect("must carry on");
+    let st = rt_runtime::apply_with(&cfg, PrivilegeMode::SimulateEperm).expect("must carry on");
     assert!(!st.sched_fifo);
     assert!(!st.memory_locked);
     assert_eq!(st.pinned_cpu, Some(0), "pinning needs no privilege");
@@ -160,7 +160,7 @@ fn simulated_eperm_warns_per_item_and_runs() {
         ..cfg
     };
     assert!(matches!(
-        rt::apply_with(&strict, PrivilegeMode::SimulateEperm),
+        rt_runtime::apply_with(&strict, PrivilegeMode::SimulateEperm),
         Err(RtError::NotGranted { .. })
     ));
 }
@@ -190,16 +190,16 @@ fn a_signal_during_the_sleep_does_not_wake_the_loop_early() {
         while !d.load(Ordering::SeqCst) {
             // SAFETY: `me` is the sleeping thread, alive until `done` is set.
             unsafe { libc::pthread_kill(me as libc::pthread_t, libc::SIGUSR1) };
-            rt::sleep_until_ns(rt::now_ns() + 1_000_000);
+            rt_runtime::sleep_until_ns(rt_runtime::now_ns() + 1_000_000);
         }
     });
     // Sleep until at least one signal landed during a sleep; no wake may be early.
     let mut interrupted = false;
     for _ in 0..50 {
         let before = SIGNALS.load(Ordering::SeqCst);
-        let target = rt::now_ns() + 20_000_000;
-        rt::sleep_until_ns(target);
-        assert!(rt::now_ns() >= target, "woke early after EINTR");
+        let target = rt_runtime::now_ns() + 20_000_000;
+        rt_runtime::sleep_until_ns(target);
+        assert!(rt_runtime::now_ns() >= target, "woke early after EINTR");
         if SIGNALS.load(Ordering::SeqCst) > before {
             interrupted = true;
             break;
@@ -287,19 +287,19 @@ fn child_entry() {
     let cfg = RtConfig::realtime(10, None);
     match mode.as_str() {
         "env" => {
-            let st = rt::apply(&cfg).expect("apply");
+            let st = rt_runtime::apply(&cfg).expect("apply");
             println!("RTSTATUS {}", serde_json::to_string(&st).expect("json"));
         }
         "dropped" => {
             let dropped = drop_privileges();
             println!("DROPPED {dropped}");
-            let st = rt::apply(&cfg).expect("apply must warn, not fail");
+            let st = rt_runtime::apply(&cfg).expect("apply must warn, not fail");
             println!("RTSTATUS {}", serde_json::to_string(&st).expect("json"));
             let strict = RtConfig {
                 require_rt: true,
                 ..cfg
             };
-            match rt::apply(&strict) {
+            match rt_runtime::apply(&strict) {
                 Err(RtError::NotGranted { item, reason }) => {
                     println!("RTERROR {item:?}: {reason}")
                 }
@@ -308,7 +308,7 @@ fn child_entry() {
             }
         }
         "real" => {
-            let st = rt::apply(&cfg).expect("apply");
+            let st = rt_runtime::apply(&cfg).expect("apply");
             println!("RTSTATUS {}", serde_json::to_string(&st).expect("json"));
         }
         other => panic!("unknown child mode {other}"),

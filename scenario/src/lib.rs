@@ -1,14 +1,18 @@
+//! Scenario files (TOML), the one configuration of a run: every crate owns the section it reads
+//! (the controller design, the plant, the sensors, the estimator) and this crate composes them.
+//!
 //! Scenario files (TOML): vehicle, plant step, initial condition, controller design, set-point
 //! changes, disturbances and measurement knobs. Loading refuses unknown keys and missing fields
 //! (serde), and `validate` refuses values outside their physical range, naming the field, the
 //! value and the allowed range.
 
-use crate::disturbance::{Disturbance, DisturbanceSchedule};
-use crate::dynamics::{self, PlantState};
+use control_core::config::{ConfigError, Design};
+use control_core::estimator::EstimatorConfig;
+use control_core::{ControllerConfig, VehicleParams};
 use nalgebra::Vector4;
-use rt_controller::config::{ConfigError, Design};
-use rt_controller::estimator::EstimatorConfig;
-use rt_controller::{ControllerConfig, VehicleParams};
+use plant_sim::dynamics::{self, PlantState};
+use plant_sim::{Airframe, Disturbance, DisturbanceSchedule, Plant};
+pub use plant_sim::{InitialConfig, PlantConfig};
 use sensors::{MeasurementConfig, SensorsConfig};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -30,23 +34,8 @@ pub enum ScenarioError {
     Invalid { origin: String, source: ConfigError },
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct PlantConfig {
-    /// RK4 step (s).
-    pub step_s: f64,
-}
-
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct InitialConfig {
-    /// NED position (m); the vehicle starts at rest there, hovering (ζ = m g).
-    pub position: [f64; 3],
-    pub yaw: f64,
-}
-
 /// A raw set-point change (one definition, shared with the controller process).
-pub use rt_controller::setpoint::SetpointChange;
+pub use control_core::setpoint::SetpointChange;
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -307,6 +296,32 @@ impl Scenario {
         DisturbanceSchedule::new(self.disturbances.clone()).repeating(self.mission_period_s)
     }
 
+    /// The true vehicle the plant flies: today the `[vehicle]` section the controller's nominal
+    /// model is built from too.
+    pub fn airframe(&self) -> Airframe {
+        let v = &self.vehicle;
+        Airframe {
+            mass: v.mass,
+            ix: v.ix,
+            iy: v.iy,
+            iz: v.iz,
+            d: v.d,
+            mu: v.mu,
+            g: v.g,
+            f_max: v.f_max,
+        }
+    }
+
+    /// The plant at the initial condition, time 0.
+    pub fn plant(&self) -> Plant {
+        Plant::new(
+            self.airframe(),
+            self.disturbance_schedule(),
+            self.initial_state(),
+            self.plant.step_s,
+        )
+    }
+
     pub fn initial_state(&self) -> PlantState {
         dynamics::at_rest(self.initial.position, self.initial.yaw)
     }
@@ -319,7 +334,7 @@ impl Scenario {
     /// Raw set-point at time t: the initial one with every change up to t applied (within
     /// the mission period when the mission repeats).
     pub fn setpoint_at(&self, t: f64) -> Vector4<f64> {
-        rt_controller::setpoint::setpoint_at(
+        control_core::setpoint::setpoint_at(
             self.initial_setpoint(),
             &self.setpoints,
             self.mission_period_s,

@@ -6,32 +6,8 @@ use crate::model::VehicleParams;
 use crate::poles::{self, Pole, PoleError};
 use nalgebra::Complex;
 use serde::{Deserialize, Serialize};
-use thiserror::Error;
 
-#[derive(Debug, Error, Clone, PartialEq)]
-#[error("{field} = {value}: {reason} (allowed: {allowed})")]
-pub struct ConfigError {
-    pub field: String,
-    pub value: String,
-    pub reason: String,
-    pub allowed: String,
-}
-
-impl ConfigError {
-    pub fn new(
-        field: impl Into<String>,
-        value: impl std::fmt::Display,
-        reason: impl Into<String>,
-        allowed: impl Into<String>,
-    ) -> Self {
-        Self {
-            field: field.into(),
-            value: value.to_string(),
-            reason: reason.into(),
-            allowed: allowed.into(),
-        }
-    }
-}
+pub use quad_config::ConfigError;
 
 /// Which signals feed the position ESOs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]

@@ -4,10 +4,10 @@
 //! allocated and touched in `new`, so it never allocates or faults a page in. Percentiles are
 //! computed outside the loop by `snapshot`.
 
-use crate::config::ConfigError;
-use crate::rt::config::RtError;
-use crate::rt::timer::Wake;
+use crate::config::RtError;
+use crate::timer::Wake;
 use hdrhistogram::Histogram;
+use quad_config::ConfigError;
 use serde::{Deserialize, Serialize};
 
 /// Histogram range: 1 ns .. 60 s at 3 significant figures (about 200 KiB each). Longer values

@@ -1,4 +1,5 @@
-//! The reusable periodic real-time loop: OS set-up with read-back ([`setup`]), absolute
+//! The real-time runtime the three processes of real-time mode run on, with nothing of the
+//! control law in it: the process shell ([`process`]), OS set-up with read-back ([`setup`]), absolute
 //! periodic wake-ups that skip instead of bursting ([`timer`]), per-cycle deadline accounting
 //! in pre-sized HDR histograms ([`monitor`]), deliberate overruns for tests ([`overrun`]) and
 //! one cycle glued together ([`cycle`]).
@@ -10,6 +11,7 @@ pub mod config;
 pub mod cycle;
 pub mod monitor;
 pub mod overrun;
+pub mod process;
 pub mod setup;
 pub mod timer;
 

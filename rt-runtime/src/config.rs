@@ -3,7 +3,7 @@
 //! Bad values are refused before anything is applied, with the field, the value and the
 //! allowed range (the same [`ConfigError`] the control core uses).
 
-use crate::config::ConfigError;
+use quad_config::ConfigError;
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 

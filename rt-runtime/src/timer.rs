@@ -4,8 +4,8 @@
 //! execution and wake-up latency to the period and drifts. Boundaries are `start + k·period`,
 //! so processes handed the same start instant tick in phase.
 
-use crate::config::ConfigError;
-use crate::rt::config::RtError;
+use crate::config::RtError;
+use quad_config::ConfigError;
 
 /// Shortest period accepted: below this the wake-up latency of a VM is the whole period.
 pub const MIN_PERIOD_NS: u64 = 1_000;

@@ -1,10 +1,10 @@
 //! One periodic loop iteration glued together: wait for the boundary, run the body, inject an
 //! overrun if asked, account the cycle. The plant, sensor and controller processes share it.
 
-use crate::rt::config::RtError;
-use crate::rt::monitor::{CycleVerdict, DeadlineMonitor, MonitorConfig};
-use crate::rt::overrun::OverrunInjector;
-use crate::rt::timer::{now_ns, PeriodicTimer, Wake};
+use crate::config::RtError;
+use crate::monitor::{CycleVerdict, DeadlineMonitor, MonitorConfig};
+use crate::overrun::OverrunInjector;
+use crate::timer::{now_ns, PeriodicTimer, Wake};
 
 #[derive(Debug, Clone)]
 pub struct RtLoop {

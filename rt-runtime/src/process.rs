@@ -3,8 +3,8 @@
 //! real-time set-up, health messages and the report files. Nothing here runs inside a loop
 //! body except [`StopFlag::is_set`] (an atomic load) and [`health`] (plain arithmetic).
 
-use crate::rt::{
-    self, EscalationAction, MonitorConfig, MonitorCounters, MonitorReport, OverrunInjector,
+use crate::{
+    EscalationAction, MonitorConfig, MonitorCounters, MonitorReport, OverrunInjector,
     PeriodicTimer, RtConfig, RtError, RtLoop, RtStatus,
 };
 use msgs::{Header, HealthStats, ProcessKind, RunEnv};
@@ -178,11 +178,11 @@ impl ChildArgs {
             })
             .collect();
         OverrunInjector::windowed(self.inject_overrun_every, overshoot, &windows).ok_or_else(|| {
-            RtError::Config(crate::config::ConfigError::new(
+            RtError::Config(quad_config::ConfigError::new(
                 "--inject-overrun-window",
                 format!("{} windows", windows.len()),
                 "too many",
-                format!("at most {}", crate::rt::overrun::MAX_WINDOWS),
+                format!("at most {}", crate::overrun::MAX_WINDOWS),
             ))
         })
     }
@@ -242,7 +242,7 @@ pub fn prepare_process(args: &ChildArgs) -> Result<(), i32> {
 /// Applies the real-time set-up and writes the status file the supervisor reads (one warning
 /// for the whole run is printed there, not here). `Err` carries the exit code.
 pub fn apply_rt(args: &ChildArgs, process: &str) -> Result<RtStatus, i32> {
-    let status = match rt::apply(&args.rt_config()) {
+    let status = match crate::apply(&args.rt_config()) {
         Ok(s) => s,
         Err(RtError::NotGranted { item, reason }) => {
             eprintln!("{process}: {item} not granted: {reason} (--require-rt)");

@@ -4,7 +4,7 @@
 //! the memory lock is per process. Without privileges every refused item becomes one warning
 //! (or an error with `require_rt`), never a silent assumption.
 
-use crate::rt::config::{RtConfig, RtError, RtItem};
+use crate::config::{RtConfig, RtError, RtItem};
 use serde::Serialize;
 use thread_priority::{
     RealtimeThreadSchedulePolicy, ThreadPriority, ThreadPriorityValue, ThreadSchedulePolicy,

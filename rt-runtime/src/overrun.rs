@@ -5,7 +5,7 @@
 //! boundary: a spin would do the same to the counters but, under SCHED_FIFO, trip the kernel's
 //! RT throttling and stall the machine.
 
-use crate::rt::timer::{sleep_until_ns, Wake};
+use crate::timer::{sleep_until_ns, Wake};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct OverrunInjector {
@@ -104,7 +104,7 @@ impl OverrunInjector {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::rt::timer::now_ns;
+    use crate::timer::now_ns;
 
     #[test]
     fn injects_every_nth_and_sleeps_past_the_boundary() {

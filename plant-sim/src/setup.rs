@@ -1,0 +1,56 @@
+//! The part of a run's scenario file the plant reads: the vehicle, the plant step, the initial
+//! condition and the disturbances. The plant process reads it from the effective scenario the
+//! supervisor wrote (already validated as a whole by the `scenario` crate); other sections are
+//! not the plant's business and are ignored here.
+
+use crate::airframe::Airframe;
+use crate::disturbance::{Disturbance, DisturbanceSchedule};
+use crate::dynamics;
+use crate::plant::Plant;
+use serde::{Deserialize, Serialize};
+
+/// `[plant]`: the integrator.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PlantConfig {
+    /// RK4 step (s).
+    pub step_s: f64,
+}
+
+/// `[initial]`: where the vehicle starts, at rest and hovering (ζ = m g).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct InitialConfig {
+    /// NED position (m).
+    pub position: [f64; 3],
+    pub yaw: f64,
+}
+
+/// The plant's sections of a scenario.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+pub struct PlantSetup {
+    pub vehicle: Airframe,
+    pub plant: PlantConfig,
+    pub initial: InitialConfig,
+    #[serde(default)]
+    pub disturbances: Vec<Disturbance>,
+    #[serde(default)]
+    pub mission_period_s: Option<f64>,
+}
+
+impl PlantSetup {
+    /// Reads the plant's sections of a scenario file's text.
+    pub fn from_toml_str(text: &str) -> Result<Self, String> {
+        toml::from_str(text).map_err(|e| e.to_string())
+    }
+
+    /// The plant at the initial condition, time 0.
+    pub fn plant(&self) -> Plant {
+        Plant::new(
+            self.vehicle,
+            DisturbanceSchedule::new(self.disturbances.clone()).repeating(self.mission_period_s),
+            dynamics::at_rest(self.initial.position, self.initial.yaw),
+            self.plant.step_s,
+        )
+    }
+}
