@@ -1,39 +1,31 @@
 //! Lockstep simulation: one thread, simulated time, deterministic. The plant integrates at its
-//! own step with the controller's rotor forces held between control samples. With a sensor
-//! profile other than `truth`, the controller reads only the estimator's output, which reads
-//! only the emulated IMU and GPS.
+//! own step with the controller's rotor forces held between control samples; the sensors are
+//! the one sensor stage of the `sensors` crate, as in the sensors process.
 //!
-//! Two ways to run the controller ([`LockstepMode`]):
-//! - **direct** (`quadctl sim`, plots, sweeps): the estimator and the control law composed
-//!   here, no failsafe;
-//! - **task** (`quadctl soak --lockstep`): the controller process's own cycle,
-//!   [`ControllerTask`], configured exactly as `quadctl run` configures the process
-//!   ([`controller_task_config`]), fed the `msgs` messages the plant-sim and sensors processes
-//!   would publish, stamped on a simulated CLOCK_MONOTONIC timeline (plant state k at
-//!   `start + k·step`, GPS at its time of validity, cycles at the process's phase after the
-//!   boundary) and validated by the same inboxes; the plant applies the task's motor command,
-//!   including `Disarmed` (rotors off). Input freshness, the failsafe (hold, controlled
-//!   descent, motors off), recovery and estimator re-initialization are therefore real.
+//! The controller is the controller process's own cycle, [`ControllerTask`] — the code that
+//! flies in real time — configured exactly as `quadctl run` configures the process
+//! ([`controller_task_config`]), fed the `msgs` messages the plant-sim and sensors processes
+//! would publish, stamped on a simulated CLOCK_MONOTONIC timeline (plant state k at
+//! `start + k·step`, GPS at its time of validity, cycles at the process's phase after the
+//! boundary) and validated by the same inboxes; the plant applies the task's motor command,
+//! including `Disarmed` (rotors off). Input freshness, the failsafe (hold, controlled descent,
+//! motors off), recovery and estimator re-initialization are therefore real, and every figure
+//! of `quadctl sim`, the sweeps and the soaks comes from the code that flies.
 
 use crate::realtime::setup::controller_task_config;
 use control_core::config::ConfigError;
 use control_core::controller::{wrap_angle, ControllerKind};
-use control_core::estimator::GpsReading;
-use control_core::estimator::{Estimator, EstimatorHealth};
+use control_core::estimator::EstimatorHealth;
 use control_core::model::FlState;
-use control_core::{AdrcController, ControlInput, Controller, FlController, Measurement};
-use msgs::{
-    GpsSample, Header, ImuSample, Inbox, MotorCommand, MotorMode, StateMeasurement, GPS_POS_VALID,
-    GPS_VEL_VALID,
-};
-use nalgebra::{Vector3, Vector4};
+use control_core::{AdrcController, Controller, FlController};
+use msgs::{GpsSample, ImuSample, Inbox, MotorCommand, MotorMode, StateMeasurement};
+use nalgebra::Vector3;
 use plant_sim::dynamics;
 use plant_sim::Plant;
 use rt_controller::node::{DEFAULT_PHASE_US, MAX_INPUT_AGE_NS};
 use rt_controller::task::{ControllerTask, CycleInput, CycleOutput};
 use scenario::Scenario;
-use sensors::faults::SensorFaultInjector;
-use sensors::{GpsEmulator, ImuEmulator, SensorProfile, TrueKinematics, TruthSampler};
+use sensors::{wire, SensorEvent, SensorProfile, SensorStage, TrueKinematics};
 use std::time::Instant;
 
 /// How the lockstep runner drives the controller (see the module documentation).
@@ -179,37 +171,11 @@ fn kinematics(plant: &Plant) -> TrueKinematics {
     }
 }
 
-/// Where the controller's measurement comes from (one per run, so its size is irrelevant).
-#[allow(clippy::large_enum_variant)]
-enum Source {
-    Truth(TruthSampler),
-    Sensors {
-        imu: ImuEmulator,
-        gps: GpsEmulator,
-        estimator: Box<Estimator>,
-        imu_steps: usize,
-    },
-    /// The controller process's task, fed messages.
-    Task(Box<TaskDrive>),
-}
-
-/// What the emulated sensors process publishes in task mode.
-#[allow(clippy::large_enum_variant)]
-enum TaskSensors {
-    Truth(TruthSampler),
-    Emulated {
-        imu: ImuEmulator,
-        gps: GpsEmulator,
-        imu_steps: usize,
-    },
-}
-
 /// The controller process in simulated time: its task, its inboxes (validation and staleness
 /// as in `rt_controller::node`), the messages published since its last cycle, and the plant
 /// process's view of the motor command.
 struct TaskDrive {
     task: ControllerTask,
-    sensors: TaskSensors,
     step_ns: u64,
     period_ns: u64,
     phase_ns: u64,
@@ -226,6 +192,8 @@ struct TaskDrive {
     meas_buf: Vec<StateMeasurement>,
     seq: [u64; 3],
     last: Option<CycleOutput>,
+    /// GPS fixes delivered since the last cycle: (time of validity, position), for the marks.
+    fixes: Vec<(f64, [f64; 3])>,
 }
 
 impl TaskDrive {
@@ -266,125 +234,85 @@ fn steps_of(period: f64, step: f64, field: &str) -> Result<usize, ConfigError> {
 pub struct Lockstep {
     scenario: Scenario,
     kind: ControllerKind,
-    ctrl: Box<dyn Controller>,
     params: control_core::VehicleParams,
     schedule: plant_sim::DisturbanceSchedule,
     plant: Plant,
-    source: Source,
-    faults: SensorFaultInjector,
-    /// GPS samples a `delayed` fault holds back: (delivery time, reading).
-    late_gps: std::collections::VecDeque<(f64, GpsReading, [f64; 3])>,
+    stage: SensorStage,
+    drive: Box<TaskDrive>,
     ctrl_steps: usize,
     /// Plant step (ns) of the simulated timeline.
     step_ns: u64,
-    /// The controller process's staleness limit (control periods), for the direct
-    /// composition's failsafe trigger.
-    stale_periods: f64,
     n_plant: usize,
     j: usize,
     forces: [f64; 4],
-    /// GPS samples the estimator was offered since the last call to `take_gps`.
+    /// GPS fixes the estimator accepted since the last call to `take_gps`.
     gps_marks: Vec<GpsMark>,
     done: bool,
     pub diverged_at: Option<f64>,
 }
 
 impl Lockstep {
-    /// The direct composition (no failsafe).
     pub fn new(scenario: &Scenario, kind: ControllerKind) -> Result<Self, ConfigError> {
-        Self::with_mode(scenario, kind, LockstepMode::Direct)
-    }
-
-    pub fn with_mode(
-        scenario: &Scenario,
-        kind: ControllerKind,
-        mode: LockstepMode,
-    ) -> Result<Self, ConfigError> {
         let design = scenario.design()?;
-        let ctrl = build_controller(scenario, kind)?;
         let params = scenario.vehicle;
-        let schedule = scenario.disturbance_schedule();
         let step = scenario.plant.step_s;
-        let plant = scenario.plant();
         let ctrl_steps = steps_of(design.period, step, "controller.rate_hz")?;
-        let source = match (mode, scenario.sensors.profile) {
-            (LockstepMode::Task, profile) => {
-                let cfg = controller_task_config(scenario, kind);
-                let task = ControllerTask::new(cfg, SIM_RUN_ID, SIM_START_NS, false)?;
-                let sensors = if profile == SensorProfile::Truth {
-                    TaskSensors::Truth(TruthSampler::new(&scenario.measurement, scenario.seed))
-                } else {
-                    let imu_cfg = scenario.sensors.imu_config();
-                    TaskSensors::Emulated {
-                        imu_steps: steps_of(1.0 / imu_cfg.rate_hz, step, "sensors.imu.rate_hz")?,
-                        imu: ImuEmulator::new(imu_cfg, params.g, scenario.seed),
-                        gps: GpsEmulator::new(scenario.sensors.gps_config(), scenario.seed),
-                    }
-                };
-                let step_ns = (step * 1e9).round() as u64;
-                Source::Task(Box::new(TaskDrive {
-                    period_ns: task.period_ns(),
-                    task,
-                    sensors,
-                    step_ns,
-                    phase_ns: DEFAULT_PHASE_US * 1_000,
-                    imu_in: Inbox::new(SIM_RUN_ID),
-                    gps_in: Inbox::new(SIM_RUN_ID),
-                    meas_in: Inbox::new(SIM_RUN_ID),
-                    motor_in: Inbox::new(SIM_RUN_ID),
-                    imu_q: Vec::with_capacity(16),
-                    gps_q: Vec::with_capacity(16),
-                    meas_q: Vec::with_capacity(16),
-                    imu_buf: Vec::with_capacity(16),
-                    gps_buf: Vec::with_capacity(16),
-                    meas_buf: Vec::with_capacity(16),
-                    seq: [0; 3],
-                    last: None,
-                }))
-            }
-            (LockstepMode::Direct, SensorProfile::Truth) => {
-                Source::Truth(TruthSampler::new(&scenario.measurement, scenario.seed))
-            }
-            (LockstepMode::Direct, _) => {
-                let imu_cfg = scenario.sensors.imu_config();
-                let imu_steps = steps_of(1.0 / imu_cfg.rate_hz, step, "sensors.imu.rate_hz")?;
-                let mag = Vector3::from_column_slice(&imu_cfg.mag_field_ned);
-                let p0 = Vector3::from_column_slice(&scenario.initial.position);
-                let gps_cfg = scenario.sensors.gps_config();
-                let mut estimator = Estimator::new(
-                    &scenario.estimator,
-                    &gps_cfg.noise_sheet(),
-                    params.g,
-                    &mag,
-                    &p0,
-                    scenario.initial.yaw,
-                    0.0,
-                )?;
-                estimator.set_imu_ranges(imu_cfg.gyro.range, imu_cfg.accel.range);
-                Source::Sensors {
-                    imu: ImuEmulator::new(imu_cfg, params.g, scenario.seed),
-                    estimator: Box::new(estimator),
-                    gps: GpsEmulator::new(gps_cfg, scenario.seed),
-                    imu_steps,
-                }
-            }
-        };
-        let n_ctrl = (scenario.duration_s / design.period).round() as usize;
-        let schedule_faults = sensors::faults::FaultSchedule {
+        let faults = sensors::faults::FaultSchedule {
             faults: scenario.faults.clone(),
         };
+        let stage = SensorStage::new(
+            &scenario.sensors,
+            &scenario.measurement,
+            &faults,
+            params.g,
+            scenario.seed,
+            step,
+            design.period,
+        )
+        .map_err(|e| {
+            ConfigError::new(
+                "sensors",
+                scenario.sensors.profile.name(),
+                e,
+                "a whole number of plant steps per sample",
+            )
+        })?;
+        let task = ControllerTask::new(
+            controller_task_config(scenario, kind),
+            SIM_RUN_ID,
+            SIM_START_NS,
+            false,
+        )?;
+        let step_ns = (step * 1e9).round() as u64;
+        let drive = Box::new(TaskDrive {
+            period_ns: task.period_ns(),
+            task,
+            step_ns,
+            phase_ns: DEFAULT_PHASE_US * 1_000,
+            imu_in: Inbox::new(SIM_RUN_ID),
+            gps_in: Inbox::new(SIM_RUN_ID),
+            meas_in: Inbox::new(SIM_RUN_ID),
+            motor_in: Inbox::new(SIM_RUN_ID),
+            imu_q: Vec::with_capacity(16),
+            gps_q: Vec::with_capacity(16),
+            meas_q: Vec::with_capacity(16),
+            imu_buf: Vec::with_capacity(16),
+            gps_buf: Vec::with_capacity(16),
+            meas_buf: Vec::with_capacity(16),
+            seq: [0; 3],
+            last: None,
+            fixes: Vec::with_capacity(16),
+        });
+        let n_ctrl = (scenario.duration_s / design.period).round() as usize;
         Ok(Self {
             kind,
-            ctrl,
             params,
-            schedule,
-            plant,
-            source,
-            faults: SensorFaultInjector::new(&schedule_faults, scenario.seed),
-            late_gps: Default::default(),
+            schedule: scenario.disturbance_schedule(),
+            plant: scenario.plant(),
+            stage,
+            drive,
             ctrl_steps,
-            step_ns: (step * 1e9).round() as u64,
-            stale_periods: controller_task_config(scenario, kind).stale_periods,
+            step_ns,
             n_plant: n_ctrl * ctrl_steps,
             j: 0,
             forces: [params.hover_thrust() / 4.0; 4],
@@ -413,268 +341,77 @@ impl Lockstep {
     /// Estimator health now (None on truth).
     pub fn health(&self) -> Option<EstimatorHealth> {
         let t = self.j as f64 * self.plant.step_s();
-        match &self.source {
-            Source::Truth(_) => None,
-            Source::Sensors { estimator, .. } => Some(estimator.output(t).health),
-            Source::Task(d) => d.task.estimator().map(|e| e.output(t).health),
-        }
+        self.drive.task.estimator().map(|e| e.output(t).health)
     }
 
-    pub fn mode(&self) -> LockstepMode {
-        match self.source {
-            Source::Task(_) => LockstepMode::Task,
-            _ => LockstepMode::Direct,
-        }
-    }
-
-    /// The task's counters and what was refused on the way (task mode only).
-    pub fn task_stats(&self) -> Option<TaskStats> {
-        match &self.source {
-            Source::Task(d) => Some(TaskStats {
-                counters: d.task.counters,
-                imu_gate: d.task.imu_rejected(),
-                gps_gate: d.task.gps_rejected(),
-                imu_inbox_rejected: d.imu_in.rejected,
-                gps_inbox_rejected: d.gps_in.rejected,
-                motor_rejected: d.motor_in.rejected,
-            }),
-            _ => None,
+    /// The task's counters and what was refused on the way.
+    pub fn task_stats(&self) -> TaskStats {
+        let d = &self.drive;
+        TaskStats {
+            counters: d.task.counters,
+            imu_gate: d.task.imu_rejected(),
+            gps_gate: d.task.gps_rejected(),
+            imu_inbox_rejected: d.imu_in.rejected,
+            gps_inbox_rejected: d.gps_in.rejected,
+            motor_rejected: d.motor_in.rejected,
         }
     }
 
     /// Samples the fault schedule altered or dropped so far: (IMU, GPS).
     pub fn faults_altered(&self) -> (u64, u64) {
-        (self.faults.imu_altered, self.faults.gps_altered)
+        let c = self.stage.counters();
+        (c.imu_faulted, c.gps_faulted)
     }
 
-    /// The controller task's configuration (task mode only).
-    pub fn task_config(&self) -> Option<&rt_controller::task::ControllerTaskConfig> {
-        match &self.source {
-            Source::Task(d) => Some(d.task.config()),
-            _ => None,
-        }
+    /// The controller task's configuration.
+    pub fn task_config(&self) -> &rt_controller::task::ControllerTaskConfig {
+        self.drive.task.config()
     }
 
-    /// The last motor command the task published (task mode only).
+    /// The last motor command the task published.
     pub fn last_command(&self) -> Option<MotorCommand> {
-        match &self.source {
-            Source::Task(d) => d.last.map(|o| o.command),
-            _ => None,
-        }
+        self.drive.last.map(|o| o.command)
     }
 
-    /// GPS samples offered to the estimator since the last call.
+    /// GPS fixes the estimator accepted since the last call.
     pub fn take_gps(&mut self) -> Vec<GpsMark> {
         std::mem::take(&mut self.gps_marks)
     }
 
     /// Advances to the next control sample and returns it; None at the end of the run or after
-    /// the run was found diverged.
+    /// the run was found diverged. Per plant step: the sensors publish (GPS before IMU), and at
+    /// each control boundary the controller cycles and the plant applies its command.
     pub fn next_sample(&mut self) -> Option<Sample> {
         if self.done {
             return None;
         }
-        if matches!(self.source, Source::Task(_)) {
-            return self.next_sample_task();
-        }
         loop {
             let j = self.j;
             let t = self.time_of(j);
             let truth = kinematics(&self.plant);
-            let (measurement, valid, trigger) = self.measure(j, t, &truth);
-            let mut produced = None;
-            if let Some(measurement) = measurement {
-                if j == 0 {
-                    self.ctrl
-                        .reset(&measurement, &self.scenario.initial_setpoint());
-                }
-                let setpoint = self.scenario.setpoint_at(t);
-                let out = self.ctrl.step(&ControlInput {
-                    measurement,
-                    setpoint,
-                });
-                self.forces = out.rotor_forces;
-                let s = *self.plant.state();
-                let mut sample = record(
-                    &self.params,
-                    &self.schedule,
-                    t,
-                    &s,
-                    &measurement,
-                    valid,
-                    &setpoint,
-                    &out,
-                );
-                sample.failsafe_trigger = trigger;
-                // Lost: a non-finite state, an output far from its reference, or a commanded
-                // force no rotor could ever produce (the law has blown up, even if the ground
-                // plane keeps the vehicle itself in range).
-                let lost =
-                    vehicle_lost(s.as_slice(), &sample, &out.rotor_forces, self.params.f_max);
-                if lost {
-                    self.diverged_at = Some(t);
-                    self.done = true;
-                }
-                produced = Some(sample);
-            }
-            if j >= self.n_plant {
-                self.done = true;
-            }
-            if !self.done {
-                self.plant.step(&self.forces);
-                self.j += 1;
-            }
-            if produced.is_some() || self.done {
-                return produced;
-            }
-        }
-    }
-
-    /// Task mode: publish the sensors' messages of each plant step, run a controller cycle at
-    /// each control boundary and apply its command, until the next control sample.
-    fn next_sample_task(&mut self) -> Option<Sample> {
-        loop {
-            let j = self.j;
-            let t = self.time_of(j);
-            let truth = kinematics(&self.plant);
-            let Source::Task(d) = &mut self.source else {
-                return None;
-            };
+            let d = &mut self.drive;
             let stamp = d.stamp_ns(j);
-            let control = j.is_multiple_of(self.ctrl_steps);
-            // The sensors process: GPS before IMU within one plant step.
-            match &mut d.sensors {
-                TaskSensors::Truth(sampler) => {
-                    if control {
-                        let m = sampler.sample(&truth);
-                        d.meas_q.push(StateMeasurement {
-                            header: Header::new(SIM_RUN_ID, d.seq[2], stamp, stamp),
-                            position: m.position.into(),
-                            velocity: m.velocity.into(),
-                            euler: m.euler.into(),
-                            rates: m.rates.into(),
-                            acceleration: m.acceleration.into(),
-                        });
-                        d.seq[2] += 1;
-                    }
+            self.stage.step(j as u64, t, &truth, |event| match event {
+                SensorEvent::Measured(m) => {
+                    d.meas_q
+                        .push(wire::measured(SIM_RUN_ID, d.seq[2], stamp, stamp, &m));
+                    d.seq[2] += 1;
                 }
-                TaskSensors::Emulated {
-                    imu,
-                    gps,
-                    imu_steps,
-                } => {
-                    gps.tick(t, &truth);
-                    while let Some(g) = gps.poll(t) {
-                        if let Some((reading, delay)) = self.faults.gps(g.reading()) {
-                            self.late_gps
-                                .push_back((t + delay, reading, g.position.into()));
-                        }
-                    }
-                    while self
-                        .late_gps
-                        .front()
-                        .is_some_and(|(due, _, _)| *due <= t + 1e-12)
-                    {
-                        let Some((_, r, _)) = self.late_gps.pop_front() else {
-                            break;
-                        };
-                        // Stamped with the time of validity, as the sensors process does.
-                        let valid_ns = SIM_START_NS as f64 + r.stamp * 1e9;
-                        d.gps_q.push(GpsSample {
-                            header: Header::new(
-                                SIM_RUN_ID,
-                                d.seq[1],
-                                valid_ns.round().max(1.0) as u64,
-                                stamp,
-                            ),
-                            pos_ned: r.position.into(),
-                            vel_ned: r.velocity.into(),
-                            valid: GPS_POS_VALID | GPS_VEL_VALID,
-                            reserved: [0; 7],
-                        });
-                        d.seq[1] += 1;
-                    }
-                    if j.is_multiple_of(*imu_steps) {
-                        let ranges = (imu.config().gyro.range, imu.config().accel.range);
-                        let r = self.faults.imu(imu.sample(t, &truth), ranges);
-                        d.imu_q.push(ImuSample {
-                            header: Header::new(SIM_RUN_ID, d.seq[0], stamp, stamp),
-                            gyro: r.gyro.into(),
-                            accel: r.accel.into(),
-                            mag: r.mag.into(),
-                        });
-                        d.seq[0] += 1;
-                    }
+                SensorEvent::Gps(r) => {
+                    d.gps_q
+                        .push(wire::gps(SIM_RUN_ID, d.seq[1], SIM_START_NS, stamp, &r));
+                    d.fixes.push((r.stamp, r.position.into()));
+                    d.seq[1] += 1;
                 }
-            }
+                SensorEvent::Imu(r) => {
+                    d.imu_q
+                        .push(wire::imu(SIM_RUN_ID, d.seq[0], stamp, stamp, &r));
+                    d.seq[0] += 1;
+                }
+            });
             let mut produced = None;
-            if control {
-                let index = (j / self.ctrl_steps) as u64;
-                let scheduled = SIM_START_NS + index * d.period_ns + d.phase_ns;
-                // The controller's drain: every message published by its wake-up, validated.
-                d.imu_buf.clear();
-                d.gps_buf.clear();
-                d.meas_buf.clear();
-                for m in d.imu_q.drain(..) {
-                    if d.imu_in
-                        .accept_fresh(&m, scheduled, MAX_INPUT_AGE_NS)
-                        .is_ok()
-                    {
-                        d.imu_buf.push(m);
-                    }
-                }
-                for m in d.gps_q.drain(..) {
-                    if d.gps_in
-                        .accept_fresh(&m, scheduled, MAX_INPUT_AGE_NS)
-                        .is_ok()
-                    {
-                        d.gps_buf.push(m);
-                    }
-                }
-                for m in d.meas_q.drain(..) {
-                    if d.meas_in
-                        .accept_fresh(&m, scheduled, MAX_INPUT_AGE_NS)
-                        .is_ok()
-                    {
-                        d.meas_buf.push(m);
-                    }
-                }
-                let gps_used = d.task.counters.gps_used;
-                let out = d.task.cycle(&CycleInput {
-                    index,
-                    scheduled_ns: scheduled,
-                    woke_ns: scheduled,
-                    lateness_ns: 0,
-                    prev_exec_ns: 0,
-                    imu: &d.imu_buf,
-                    gps: &d.gps_buf,
-                    measured: &d.meas_buf,
-                });
-                // Simulated time never misses a deadline.
-                d.task.note_deadline(false);
-                d.last = Some(out);
-                if d.task.counters.gps_used > gps_used {
-                    // The newest fix the estimator accepted (for the soak's outage deadlines).
-                    if let Some(e) = d.task.estimator() {
-                        let h = e.output(t).health;
-                        self.gps_marks.push(GpsMark {
-                            stamp: t - h.time_since_gps,
-                            position: e.output(t).measurement.position.into(),
-                            accepted: true,
-                        });
-                    }
-                }
-                // The plant process: a valid command is applied (rotors off when disarmed);
-                // an invalid one is refused and the previous forces stay.
-                let mut cmd = out.command;
-                cmd.header.publish_ns = scheduled;
-                if d.motor_in.accept(&cmd).is_ok() {
-                    self.forces = if cmd.mode() == Some(MotorMode::Disarmed) {
-                        [0.0; 4]
-                    } else {
-                        cmd.rotor_forces
-                    };
-                }
+            if j.is_multiple_of(self.ctrl_steps) {
+                let out = self.control_cycle(j, t);
                 let s = *self.plant.state();
                 let sample = task_sample(&self.params, &self.schedule, t, &s, &out);
                 let lost = vehicle_lost(
@@ -702,75 +439,83 @@ impl Lockstep {
         }
     }
 
-    /// Sensors and estimator at plant step j; the measurement when j is a control instant.
-    fn measure(
-        &mut self,
-        j: usize,
-        t: f64,
-        truth: &TrueKinematics,
-    ) -> (Option<Measurement>, bool, bool) {
-        let control = j.is_multiple_of(self.ctrl_steps);
-        let stale_after = self.stale_periods * self.ctrl_steps as f64 * self.plant.step_s() + 1e-9;
-        match &mut self.source {
-            Source::Task(_) => (None, false, false),
-            Source::Truth(sampler) => (control.then(|| sampler.sample(truth)), true, false),
-            Source::Sensors {
-                imu,
-                gps,
-                estimator,
-                imu_steps,
-            } => {
-                gps.tick(t, truth);
-                while let Some(g) = gps.poll(t) {
-                    if let Some((reading, delay)) = self.faults.gps(g.reading()) {
-                        self.late_gps
-                            .push_back((t + delay, reading, g.position.into()));
-                    }
-                }
-                while self
-                    .late_gps
-                    .front()
-                    .is_some_and(|(due, _, _)| *due <= t + 1e-12)
-                {
-                    let Some((_, reading, _)) = self.late_gps.pop_front() else {
-                        break;
-                    };
-                    let accepted = estimator.on_gps(&reading, t);
-                    self.gps_marks.push(GpsMark {
-                        stamp: reading.stamp,
-                        position: reading.position.into(),
-                        accepted,
-                    });
-                }
-                if j.is_multiple_of(*imu_steps) {
-                    let ranges = (imu.config().gyro.range, imu.config().accel.range);
-                    let sample = self.faults.imu(imu.sample(t, truth), ranges);
-                    estimator.on_imu(&sample);
-                }
-                let out = estimator.output(t);
-                let h = out.health;
-                (
-                    control.then_some(out.measurement),
-                    h.position_valid,
-                    !h.position_valid || h.time_since_imu > stale_after,
-                )
+    /// The controller process's cycle at plant step `j` (a control boundary): drain what was
+    /// published by its wake-up through its inboxes, run the task, and let the plant process
+    /// take the command (a valid one is applied, rotors off when disarmed; an invalid one is
+    /// refused and the previous forces stay).
+    fn control_cycle(&mut self, j: usize, t: f64) -> CycleOutput {
+        let d = &mut self.drive;
+        let index = (j / self.ctrl_steps) as u64;
+        let scheduled = SIM_START_NS + index * d.period_ns + d.phase_ns;
+        d.imu_buf.clear();
+        d.gps_buf.clear();
+        d.meas_buf.clear();
+        accept_all(&mut d.imu_q, &mut d.imu_in, scheduled, &mut d.imu_buf);
+        accept_all(&mut d.gps_q, &mut d.gps_in, scheduled, &mut d.gps_buf);
+        accept_all(&mut d.meas_q, &mut d.meas_in, scheduled, &mut d.meas_buf);
+        let gps_used = d.task.counters.gps_used;
+        let out = d.task.cycle(&CycleInput {
+            index,
+            scheduled_ns: scheduled,
+            woke_ns: scheduled,
+            lateness_ns: 0,
+            prev_exec_ns: 0,
+            imu: &d.imu_buf,
+            gps: &d.gps_buf,
+            measured: &d.meas_buf,
+        });
+        // Simulated time never misses a deadline.
+        d.task.note_deadline(false);
+        d.last = Some(out);
+        if d.task.counters.gps_used > gps_used {
+            // The newest fix the estimator accepted (the soak's outage deadlines), at the raw
+            // position the receiver reported (the plots).
+            if let Some(e) = d.task.estimator() {
+                let h = e.output(t).health;
+                let stamp = t - h.time_since_gps;
+                let position = d
+                    .fixes
+                    .iter()
+                    .min_by(|a, b| (a.0 - stamp).abs().total_cmp(&(b.0 - stamp).abs()))
+                    .map_or_else(|| e.output(t).measurement.position.into(), |f| f.1);
+                self.gps_marks.push(GpsMark {
+                    stamp,
+                    position,
+                    accepted: true,
+                });
             }
+        }
+        d.fixes.clear();
+        let mut cmd = out.command;
+        cmd.header.publish_ns = scheduled;
+        if d.motor_in.accept(&cmd).is_ok() {
+            self.forces = if cmd.mode() == Some(MotorMode::Disarmed) {
+                [0.0; 4]
+            } else {
+                cmd.rotor_forces
+            };
+        }
+        out
+    }
+}
+
+/// The controller's drain of one topic: every message published by its wake-up, validated.
+fn accept_all<M: msgs::Message>(
+    queue: &mut Vec<M>,
+    inbox: &mut Inbox<M>,
+    now_ns: u64,
+    out: &mut Vec<M>,
+) {
+    for m in queue.drain(..) {
+        if inbox.accept_fresh(&m, now_ns, MAX_INPUT_AGE_NS).is_ok() {
+            out.push(m);
         }
     }
 }
 
-/// Runs the scenario with one controller (direct composition) and keeps every sample.
+/// Runs the scenario with one controller and keeps every sample.
 pub fn run(scenario: &Scenario, kind: ControllerKind) -> Result<RunRecord, ConfigError> {
-    run_with(scenario, kind, LockstepMode::Direct)
-}
-
-/// Runs the scenario with one controller in the given mode and keeps every sample.
-pub fn run_with(
-    scenario: &Scenario,
-    kind: ControllerKind,
-    mode: LockstepMode,
-) -> Result<RunRecord, ConfigError> {
-    let mut sim = Lockstep::with_mode(scenario, kind, mode)?;
+    let mut sim = Lockstep::new(scenario, kind)?;
     let n = (scenario.duration_s * sim.scenario.controller.rate_hz).round() as usize;
     let mut samples = Vec::with_capacity(n + 1);
     let mut gps = Vec::new();
@@ -791,45 +536,7 @@ pub fn run_with(
     })
 }
 
-#[allow(clippy::too_many_arguments)]
-fn record(
-    params: &control_core::VehicleParams,
-    schedule: &plant_sim::DisturbanceSchedule,
-    t: f64,
-    s: &plant_sim::PlantState,
-    m: &Measurement,
-    position_valid: bool,
-    setpoint: &Vector4<f64>,
-    out: &control_core::ControlOutput,
-) -> Sample {
-    let fl_state = FlState {
-        euler: dynamics::euler(s),
-        rates: dynamics::rates(s),
-        zeta: out.zeta,
-        xi: out.xi,
-    };
-    let b_true = crate::truth::true_b(params, &fl_state, &schedule.aero(t));
-    let mut measured = [0.0; 9];
-    measured[0..3].copy_from_slice(m.position.as_slice());
-    measured[3..6].copy_from_slice(m.velocity.as_slice());
-    measured[6..9].copy_from_slice(m.euler.as_slice());
-    Sample {
-        t,
-        setpoint: (*setpoint).into(),
-        reference: out.reference.chi1().into(),
-        state: (*s).into(),
-        measured,
-        position_valid,
-        failsafe_trigger: false,
-        b_used: out.b_used.into(),
-        b_true: b_true.into(),
-        zeta: out.zeta,
-        forces: out.rotor_forces,
-        saturated: out.saturated,
-    }
-}
-
-/// A control sample of task mode, from the task's telemetry and command.
+/// A control sample, from the task's telemetry and command.
 fn task_sample(
     params: &control_core::VehicleParams,
     schedule: &plant_sim::DisturbanceSchedule,
@@ -866,7 +573,7 @@ fn task_sample(
 }
 
 /// The vehicle is lost (the run stops): a non-finite state, a tracking error beyond
-/// `DIVERGENCE_LIMIT`, or a commanded force no rotor could produce. One rule for both modes.
+/// `DIVERGENCE_LIMIT`, or a commanded force no rotor could produce.
 fn vehicle_lost(state: &[f64], sample: &Sample, forces: &[f64; 4], f_max: f64) -> bool {
     !state.iter().all(|v| v.is_finite())
         || sample

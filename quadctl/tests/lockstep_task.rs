@@ -2,69 +2,69 @@
 //! against the direct composition, and its reactions to IMU faults.
 
 use control_core::controller::ControllerKind;
-use quadctl::lockstep::{run_with, Lockstep, LockstepMode, RunRecord, Sample};
+use quadctl::lockstep::{run, Lockstep, Sample};
 use quadctl::soak::{ReactionLimits, SoakConfig};
+use quadctl::summary::ControllerSummary;
 use scenario::Scenario;
 use sensors::faults::{Fault, FaultKind, FaultSchedule, Target};
 use sensors::SensorProfile;
+use serde_json::Value;
 
-/// Max and RMS of the tracking error (χ1 − output) per channel x, y, z, ψ.
-fn tracking_stats(r: &RunRecord) -> ([f64; 4], [f64; 4]) {
-    let mut max = [0.0f64; 4];
-    let mut sq = [0.0f64; 4];
-    for s in &r.samples {
-        let e = s.error();
-        for i in 0..4 {
-            max[i] = max[i].max(e[i].abs());
-            sq[i] += e[i] * e[i];
+/// Every number of `want` equals the one of `got` at the same place, bit for bit (JSON
+/// numbers round-trip f64 exactly), except fields named `wall_time_s`.
+fn assert_same_numbers(path: &str, want: &Value, got: &Value) {
+    match (want, got) {
+        (Value::Object(w), Value::Object(g)) => {
+            for (k, wv) in w {
+                if k == "wall_time_s" {
+                    continue;
+                }
+                let gv = g.get(k).unwrap_or_else(|| panic!("{path}.{k} is missing"));
+                assert_same_numbers(&format!("{path}.{k}"), wv, gv);
+            }
         }
+        (Value::Array(w), Value::Array(g)) => {
+            assert_eq!(w.len(), g.len(), "{path}: length");
+            for (i, (wv, gv)) in w.iter().zip(g).enumerate() {
+                assert_same_numbers(&format!("{path}[{i}]"), wv, gv);
+            }
+        }
+        (Value::Number(w), Value::Number(g)) => {
+            assert_eq!(w.as_f64(), g.as_f64(), "{path}: recorded {w}, now {g}");
+        }
+        _ => assert_eq!(want, got, "{path}"),
     }
-    let n = r.samples.len() as f64;
-    (max, sq.map(|v| (v / n).sqrt()))
 }
 
-fn paper_on_sensors() -> Scenario {
-    let mut s = Scenario::paper();
-    s.sensors.profile = SensorProfile::Paper;
-    s.seed = 7;
-    s
-}
-
+/// `quadctl sim` flies the controller task; on the paper scenario it gives, for every sensor
+/// profile, the summary the direct composition (estimator + law composed in the runner, no
+/// failsafe) gave before lockstep flew the task — recorded in `tests/data/summary-paper-*.json`
+/// by that code. A change to any number of the paper reproduction fails here.
 #[test]
-fn task_driven_lockstep_tracks_like_the_direct_composition() {
-    let s = paper_on_sensors();
-    let direct = run_with(&s, ControllerKind::Adrc, LockstepMode::Direct).expect("direct");
-    let task = run_with(&s, ControllerKind::Adrc, LockstepMode::Task).expect("task");
-    assert_eq!(direct.diverged_at, None);
-    assert_eq!(task.diverged_at, None);
-    assert_eq!(direct.samples.len(), task.samples.len());
-    let (dmax, drms) = tracking_stats(&direct);
-    let (tmax, trms) = tracking_stats(&task);
-    let mut worst = 0.0f64;
-    for (a, b) in direct.samples.iter().zip(&task.samples) {
-        for i in 0..4 {
-            worst = worst.max((a.error()[i] - b.error()[i]).abs());
+fn sim_flies_the_task_and_reproduces_the_recorded_paper_summaries() {
+    let data = concat!(env!("CARGO_MANIFEST_DIR"), "/../tests/data");
+    for (profile, name) in [
+        (SensorProfile::Truth, "truth"),
+        (SensorProfile::Paper, "paper"),
+        (SensorProfile::Realistic, "realistic"),
+    ] {
+        let path = format!("{data}/summary-paper-{name}.json");
+        let text = std::fs::read_to_string(&path).expect("recorded summary");
+        let want: Value = serde_json::from_str(&text).expect("recorded summary is JSON");
+        let mut s = Scenario::paper();
+        s.sensors.profile = profile;
+        for kind in [ControllerKind::Adrc, ControllerKind::Fl] {
+            let r = run(&s, kind).expect("paper scenario runs");
+            assert_eq!(r.diverged_at, None, "{name} {kind:?}");
+            // No failsafe on the clean run.
+            assert!(
+                r.samples.iter().all(|s| !s.failsafe_trigger),
+                "{name} {kind:?}"
+            );
+            let got = serde_json::to_value(ControllerSummary::from_record(&r)).expect("json");
+            assert_same_numbers(&format!("{name}.{}", kind.name()), &want[kind.name()], &got);
         }
     }
-    eprintln!("direct max {dmax:?} rms {drms:?}");
-    eprintln!("task   max {tmax:?} rms {trms:?}");
-    eprintln!("largest per-sample difference {worst:e}");
-    for i in 0..4 {
-        assert!(
-            (dmax[i] - tmax[i]).abs() <= 1e-6,
-            "max[{i}] {} vs {}",
-            dmax[i],
-            tmax[i]
-        );
-        assert!(
-            (drms[i] - trms[i]).abs() <= 1e-6,
-            "rms[{i}] {} vs {}",
-            drms[i],
-            trms[i]
-        );
-    }
-    // No failsafe on the clean run.
-    assert!(task.samples.iter().all(|s| !s.failsafe_trigger));
 }
 
 /// One sensor fault on the looped paper mission (the soak scenario, task mode).
@@ -93,13 +93,11 @@ fn fault_run(
         window_s: 10.0,
         error_bound_m: 1.0,
         fail_fast: false,
-        controller_task: true,
     };
     cfg.validate().expect("valid soak");
     let scenario = cfg.scenario(&Scenario::paper());
-    let mut sim =
-        Lockstep::with_mode(&scenario, ControllerKind::Adrc, LockstepMode::Task).expect("task");
-    let task = sim.task_config().expect("task mode").clone();
+    let mut sim = Lockstep::new(&scenario, ControllerKind::Adrc).expect("task");
+    let task = sim.task_config().clone();
     let gps = scenario.sensors.gps_config();
     let limits = ReactionLimits {
         gps_timeout: scenario.estimator.gps_timeout_s,
@@ -138,7 +136,7 @@ fn check_imu_fault_detection(kind: FaultKind) {
         if let Some(cmd) = sim.last_command() {
             assert!(cmd.rotor_forces.iter().all(|f| f.is_finite()));
         }
-        let stats = sim.task_stats().expect("task");
+        let stats = sim.task_stats();
         let (altered, _) = sim.faults_altered();
         let expected = (duration / limits.imu_period).round() as u64;
         assert!(altered.abs_diff(expected) <= 1, "{altered} vs {expected}");
@@ -208,10 +206,10 @@ fn imu_faults_are_left_and_tracking_comes_back() {
     for kind in [FaultKind::Nan, FaultKind::Stuck, FaultKind::Saturated] {
         for duration in IMU_FAULT_S.into_iter().filter(|d| *d <= 0.5) {
             let (samples, sim, limits, fault) = fault_run(Target::Imu, kind, 30.0, duration);
-            let cfg = sim.task_config().expect("task").clone();
+            let cfg = sim.task_config().clone();
             let end = fault.t + fault.duration;
             assert_eq!(sim.diverged_at, None, "{kind:?} {duration} s: diverged");
-            let c = sim.task_stats().expect("task").counters;
+            let c = sim.task_stats().counters;
             assert_eq!(
                 (c.failsafe_entries, c.failsafe_exits),
                 (1, 1),
@@ -256,8 +254,8 @@ fn imu_faults_are_left_and_tracking_comes_back() {
 #[test]
 fn a_stuck_gps_holds_the_position_on_dead_reckoning() {
     let (samples, sim, limits, fault) = fault_run(Target::Gps, FaultKind::Stuck, 30.0, 5.0);
-    let cfg = sim.task_config().expect("task").clone();
-    let c = sim.task_stats().expect("task").counters;
+    let cfg = sim.task_config().clone();
+    let c = sim.task_stats().counters;
     assert_eq!(sim.diverged_at, None);
     assert_eq!((c.entries_gps_invalid, c.failsafe_exits), (1, 1), "{c:?}");
     let end = fault.t + fault.duration;
@@ -317,8 +315,8 @@ fn a_stuck_gps_holds_the_position_on_dead_reckoning() {
 #[test]
 fn a_lasting_stuck_gps_failsafe_descends_at_the_commanded_rate() {
     let (samples, sim, _limits, fault) = fault_run(Target::Gps, FaultKind::Stuck, 30.0, 15.0);
-    let cfg = sim.task_config().expect("task").clone();
-    let c = sim.task_stats().expect("task").counters;
+    let cfg = sim.task_config().clone();
+    let c = sim.task_stats().counters;
     assert!(c.entries_gps_invalid >= 1, "{c:?}");
     let s = Scenario::paper();
     let az_max = s

@@ -161,15 +161,20 @@ value = 0.3
 #[test]
 fn imu_faults_react_in_time_and_a_lost_vehicle_fails_the_soak() {
     let d = tempfile::tempdir().expect("tempdir");
-    let faults = d.path().join("faults.toml");
-    std::fs::write(
-        &faults,
-        "[[faults]]\nt = 30.0\ntarget = \"imu\"\nkind = \"nan\"\nduration = 2.0\n",
-    )
-    .expect("write");
-    for task in [false, true] {
-        let out = d.path().join(format!("soak-{task}"));
-        let mut args = vec![
+    // 2 s without IMU: the failsafe reacts in time. 10 s: no attitude information for longer
+    // than the vehicle stays upright (blind flight on the last trim), the vehicle is lost, and
+    // the soak says so: exit 1, not completed, a `diverged` violation.
+    for seconds in [2.0, 10.0] {
+        let faults = d.path().join(format!("faults-{seconds}.toml"));
+        std::fs::write(
+            &faults,
+            format!(
+                "[[faults]]\nt = 30.0\ntarget = \"imu\"\nkind = \"nan\"\nduration = {seconds:?}\n"
+            ),
+        )
+        .expect("write");
+        let out = d.path().join(format!("soak-{seconds}"));
+        let args = vec![
             "soak",
             "--lockstep",
             "--duration",
@@ -181,25 +186,21 @@ fn imu_faults_react_in_time_and_a_lost_vehicle_fails_the_soak() {
             "--out",
             out.to_str().expect("utf8"),
         ];
-        if !task {
-            args.push("--direct");
-        }
         let o = quadctl(&args);
         let r = report(&out);
+        assert_eq!(r["mode"], "lockstep-task");
         let f = &r["faults"][0];
-        assert_eq!(f["ok"], true, "task {task}: {f}");
+        assert_eq!(f["ok"], true, "{seconds} s: {f}");
         // In time: at the latest 3 control periods (100 Hz) after the fault start.
         let reacted = f["reacted_at"].as_f64().expect("reacted");
         let deadline = f["deadline"].as_f64().expect("deadline");
         assert!(deadline - 30.0 <= 0.03 + 1e-6, "{f}");
-        assert!(reacted >= 30.0 && reacted <= deadline, "task {task}: {f}");
-        if !task {
+        assert!(reacted >= 30.0 && reacted <= deadline, "{seconds} s: {f}");
+        if seconds > 5.0 {
             assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
             assert_eq!(r["completed"], false);
             let v = r["violations"].as_array().expect("violations");
             assert!(v.iter().any(|v| v["kind"] == "diverged"), "{v:?}");
-        } else {
-            assert_eq!(r["mode"], "lockstep-task");
         }
     }
 }
@@ -265,7 +266,7 @@ fn bad_input_is_refused_with_exit_2_and_keeps_existing_data() {
             vec!["--faults", process.to_str().expect("utf8")],
             "needs the real-time soak",
         ),
-        (vec!["--direct", "--controller-task"], "cannot be used with"),
+        (vec!["--direct"], "unexpected argument '--direct'"),
     ];
     for (extra, needle) in cases {
         let mut args = vec!["soak", "--lockstep", "--out", out_s];

@@ -481,7 +481,7 @@ fn realtime_soak_bad_input_exit_2() {
             "--stale-command-ms = 0",
         ),
         ("", vec!["--escalation", "panic"], "panic"),
-        ("", vec!["--direct"], "applies to --lockstep only"),
+        ("", vec!["--controller-task"], "applies to --lockstep only"),
     ];
     for (faults, extra, needle) in cases {
         let mut a = soak_args(d.path(), &out, faults, "truth", "20s");

@@ -12,9 +12,12 @@ pub mod gps;
 pub mod imu;
 pub mod noise;
 pub mod profile;
+pub mod stage;
 pub mod truth;
+pub mod wire;
 
 pub use gps::{GpsConfig, GpsEmulator, GpsSample};
 pub use imu::{ImuConfig, ImuEmulator, ImuSample};
 pub use profile::{SensorProfile, SensorsConfig};
+pub use stage::{SensorEvent, SensorStage};
 pub use truth::{MeasurementConfig, TrueKinematics, TruthSampler};

@@ -34,13 +34,9 @@ pub struct SoakArgs {
     pub faults: Option<PathBuf>,
     /// Lockstep: drive the controller process's `ControllerTask` (input freshness, position
     /// hold, failsafe descent, recovery, estimator re-initialization: real failsafe entries
-    /// and exits). The default; the flag is kept for scripts.
-    #[arg(long, conflicts_with = "direct")]
-    pub controller_task: bool,
-    /// Lockstep: the direct estimator + control-law composition instead (no failsafe is
-    /// flown; the failsafe column is the controller's trigger).
+    /// and exits). Always so (lockstep flies only the task); the flag is kept for scripts.
     #[arg(long)]
-    pub direct: bool,
+    pub controller_task: bool,
     /// Stop at the first invariant violation.
     #[arg(long)]
     pub fail_fast: bool,
@@ -108,13 +104,11 @@ pub fn run(a: SoakArgs) -> Result<()> {
         window_s: a.window_s,
         error_bound_m: a.error_bound_m,
         fail_fast: a.fail_fast,
-        controller_task: !a.direct,
     };
     cfg.validate().map_err(anyhow::Error::msg)?;
-    if !a.lockstep && (a.direct || a.controller_task) {
+    if !a.lockstep && a.controller_task {
         anyhow::bail!(
-            "--{}: applies to --lockstep only (a real-time soak always runs the controller process)",
-            if a.direct { "direct" } else { "controller-task" }
+            "--controller-task: applies to --lockstep only (a real-time soak always runs the controller process)"
         );
     }
     if !a.lockstep {

@@ -19,9 +19,6 @@ pub struct SoakConfig {
     /// Tracking error (|position − χ1|, m) above which a sample violates the invariant.
     pub error_bound_m: f64,
     pub fail_fast: bool,
-    /// Lockstep with the controller process's task (real failsafe) instead of the direct
-    /// composition.
-    pub controller_task: bool,
 }
 
 /// "90s", "10m", "2h", "1.5h" or plain seconds.

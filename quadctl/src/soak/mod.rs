@@ -13,7 +13,7 @@ pub use config::{
 };
 pub use monitor::{SoakMonitor, SoakReport, Violation, WindowReport};
 
-use crate::lockstep::{Lockstep, LockstepMode};
+use crate::lockstep::Lockstep;
 use anyhow::Result;
 use control_core::controller::ControllerKind;
 use scenario::Scenario;
@@ -37,19 +37,12 @@ pub fn run_lockstep(
         .validate()
         .map_err(|e| anyhow::anyhow!("soak scenario: {e}"))?;
     cfg.lockstep_faults_only().map_err(anyhow::Error::msg)?;
-    // With the controller process's task, its failsafe entries and exits are the reactions;
-    // with the direct composition, the failsafe trigger (the task's staleness and
-    // position-validity rule, not flown).
-    let mode = if cfg.controller_task {
-        LockstepMode::Task
-    } else {
-        LockstepMode::Direct
-    };
-    let mut sim = Lockstep::with_mode(&scenario, ControllerKind::Adrc, mode)?;
+    // The controller process's task: its failsafe entries and exits are the reactions.
+    let mut sim = Lockstep::new(&scenario, ControllerKind::Adrc)?;
     let period = 1.0 / scenario.controller.rate_hz;
     let timeout = scenario.estimator.gps_timeout_s;
     let gps = scenario.sensors.gps_config();
-    // The controller process's staleness limit (the direct composition's trigger uses it too).
+    // The controller process's staleness limit.
     let stale_periods =
         crate::realtime::setup::controller_task_config(&scenario, ControllerKind::Adrc)
             .stale_periods;
@@ -76,11 +69,7 @@ pub fn run_lockstep(
     let report = |m: &SoakMonitor, done: bool, wall: f64| {
         m.report(
             &scenario.name,
-            if cfg.controller_task {
-                "lockstep-task"
-            } else {
-                "lockstep"
-            },
+            "lockstep-task",
             cfg.seed,
             cfg.duration_s,
             done,

@@ -9,21 +9,17 @@
 //! order, so the controller can replay it.
 
 use clap::Parser;
-use control_core::estimator::GpsReading;
 use msgs::{
-    open_service, publisher, subscriber, GpsSample, Header, HealthStats, ImuSample, Inbox,
-    ProcessKind, RunControl, StateMeasurement, TruthState, GPS_POS_VALID, GPS_VEL_VALID,
+    open_service, publisher, subscriber, GpsSample, HealthStats, ImuSample, Inbox, ProcessKind,
+    RunControl, StateMeasurement, TruthState,
 };
 use nalgebra::Vector3;
 use rt_runtime::now_ns;
 use rt_runtime::process::{self, exit, ChildArgs, ProcessReport, StopFlag, TopicStats};
-use sensors::faults::{FaultSchedule, SensorFaultInjector};
-use sensors::{
-    GpsEmulator, ImuEmulator, MeasurementConfig, SensorProfile, SensorsConfig, TrueKinematics,
-    TruthSampler,
-};
+use sensors::faults::FaultSchedule;
+use sensors::{wire, MeasurementConfig, SensorEvent, SensorStage, SensorsConfig, TrueKinematics};
 use serde::{Deserialize, Serialize};
-use std::collections::{BTreeMap, VecDeque};
+use std::collections::BTreeMap;
 use std::path::PathBuf;
 
 const NAME: &str = "sensors";
@@ -93,16 +89,6 @@ struct SensorsExtra {
     send_errors: u64,
 }
 
-fn steps_of(period: f64, step: f64, field: &str) -> Result<u64, String> {
-    let n = period / step;
-    if !(n.is_finite() && (n - n.round()).abs() <= 1e-6 && n.round() >= 1.0) {
-        return Err(format!(
-            "{field}: period {period} s must be a whole number of plant steps ({step} s)"
-        ));
-    }
-    Ok(n.round() as u64)
-}
-
 fn kinematics(m: &TruthState) -> TrueKinematics {
     TrueKinematics {
         position: Vector3::from(m.position()),
@@ -112,28 +98,6 @@ fn kinematics(m: &TruthState) -> TrueKinematics {
         rates: Vector3::from(m.rates()),
     }
 }
-
-// One per process: the size difference is irrelevant.
-#[allow(clippy::large_enum_variant)]
-enum Emulation {
-    Truth {
-        sampler: TruthSampler,
-        every: u64,
-    },
-    Sensors {
-        imu: ImuEmulator,
-        gps: GpsEmulator,
-        imu_every: u64,
-        gps_period: f64,
-        faults: SensorFaultInjector,
-        /// Fixes a `delayed` fault holds back: (delivery time, reading), in order.
-        late_gps: VecDeque<(f64, GpsReading)>,
-    },
-}
-
-/// Fixes a `delayed` fault can hold back at once (10 Hz × the longest delay the schedule
-/// allows, 10 s, with margin); beyond it the oldest is dropped rather than allocating.
-const LATE_GPS_CAPACITY: usize = 128;
 
 fn main() {
     std::process::exit(run());
@@ -186,29 +150,16 @@ fn run() -> i32 {
         return exit::CONFIG;
     }
     let profile = sc.sensors.profile;
-    let emulation = match profile {
-        SensorProfile::Truth => steps_of(1.0 / sc.controller.rate_hz, step, "controller.rate_hz")
-            .map(|every| Emulation::Truth {
-                sampler: TruthSampler::new(&sc.measurement, sc.seed),
-                every,
-            }),
-        _ => {
-            let imu_cfg = sc.sensors.imu_config();
-            let gps_cfg = sc.sensors.gps_config();
-            steps_of(1.0 / imu_cfg.rate_hz, step, "sensors.imu.rate_hz").map(|imu_every| {
-                Emulation::Sensors {
-                    imu: ImuEmulator::new(imu_cfg, sc.vehicle.g, sc.seed),
-                    gps_period: gps_cfg.period_s,
-                    gps: GpsEmulator::new(gps_cfg, sc.seed),
-                    imu_every,
-                    faults: SensorFaultInjector::new(&schedule, sc.seed),
-                    late_gps: VecDeque::with_capacity(LATE_GPS_CAPACITY),
-                }
-            })
-        }
-    };
-    let mut emulation = match emulation {
-        Ok(e) => e,
+    let mut stage = match SensorStage::new(
+        &sc.sensors,
+        &sc.measurement,
+        &schedule,
+        sc.vehicle.g,
+        sc.seed,
+        step,
+        1.0 / sc.controller.rate_hz,
+    ) {
+        Ok(s) => s,
         Err(e) => {
             eprintln!("{NAME}: {e}");
             return exit::CONFIG;
@@ -273,7 +224,6 @@ fn run() -> i32 {
         ..SensorsExtra::default()
     };
     let (mut imu_seq, mut gps_seq, mut meas_seq, mut health_seq) = (0u64, 0u64, 0u64, 0u64);
-    let mut next_k: u64 = 0;
     let mut first = true;
     let mut stop_requested = false;
     let health_every = (1_000_000_000 / step_ns).max(1);
@@ -297,95 +247,38 @@ fn run() -> i32 {
                 newest = Some(m.header.stamp_ns);
                 let k = (m.t / step).round() as u64;
                 let kin = kinematics(&m);
-                match &mut emulation {
-                    Emulation::Truth { sampler, every } => {
-                        if k >= next_k {
-                            next_k = (k / *every + 1) * *every;
-                            let s = sampler.sample(&kin);
-                            let msg = StateMeasurement {
-                                header: Header::new(run_id, meas_seq, m.header.stamp_ns, now_ns()),
-                                position: s.position.into(),
-                                velocity: s.velocity.into(),
-                                euler: s.euler.into(),
-                                rates: s.rates.into(),
-                                acceleration: s.acceleration.into(),
-                            };
-                            meas_seq += 1;
-                            match meas_pub.send_copy(msg) {
-                                Ok(_) => x.measured_published += 1,
-                                Err(_) => x.send_errors += 1,
-                            }
-                        }
-                    }
-                    Emulation::Sensors {
-                        imu,
-                        gps,
-                        imu_every,
-                        gps_period,
-                        faults,
-                        late_gps,
-                    } => {
-                        if first && m.t > *gps_period {
-                            // A restarted process: skip the samples of the time it missed
-                            // instead of delivering them all at once.
-                            gps.tick(m.t, &kin);
-                            while gps.poll(f64::INFINITY).is_some() {
-                                x.gps_fast_forwarded += 1;
-                            }
-                        }
-                        gps.tick(m.t, &kin);
-                        while let Some(g) = gps.poll(m.t) {
-                            if let Some((reading, delay)) = faults.gps(g.reading()) {
-                                if late_gps.len() == LATE_GPS_CAPACITY {
-                                    late_gps.pop_front();
-                                    x.gps_delay_overflow += 1;
-                                }
-                                late_gps.push_back((m.t + delay, reading));
-                            }
-                        }
-                        while late_gps.front().is_some_and(|(due, _)| *due <= m.t + 1e-12) {
-                            let Some((_, r)) = late_gps.pop_front() else {
-                                break;
-                            };
-                            let valid_ns = start_ns as f64 + r.stamp * 1e9;
-                            let msg = GpsSample {
-                                header: Header::new(
-                                    run_id,
-                                    gps_seq,
-                                    valid_ns.round().max(1.0) as u64,
-                                    now_ns(),
-                                ),
-                                pos_ned: r.position.into(),
-                                vel_ned: r.velocity.into(),
-                                valid: GPS_POS_VALID | GPS_VEL_VALID,
-                                reserved: [0; 7],
-                            };
-                            gps_seq += 1;
-                            match gps_pub.send_copy(msg) {
-                                Ok(_) => x.gps_published += 1,
-                                Err(_) => x.send_errors += 1,
-                            }
-                        }
-                        x.gps_faulted = faults.gps_altered;
-                        if k >= next_k {
-                            next_k = (k / *imu_every + 1) * *imu_every;
-                            let ranges = (imu.config().gyro.range, imu.config().accel.range);
-                            let s = faults.imu(imu.sample(m.t, &kin), ranges);
-                            x.imu_faulted = faults.imu_altered;
-                            let msg = ImuSample {
-                                header: Header::new(run_id, imu_seq, m.header.stamp_ns, now_ns()),
-                                gyro: s.gyro.into(),
-                                accel: s.accel.into(),
-                                mag: s.mag.into(),
-                            };
-                            imu_seq += 1;
-                            match imu_pub.send_copy(msg) {
-                                Ok(_) => x.imu_published += 1,
-                                Err(_) => x.send_errors += 1,
-                            }
-                        }
-                    }
+                if first {
+                    // A restarted process: skip the fixes of the time it missed instead of
+                    // delivering them all at once.
+                    x.gps_fast_forwarded += stage.fast_forward(m.t, &kin);
                 }
+                let truth_stamp = m.header.stamp_ns;
+                stage.step(k, m.t, &kin, |event| {
+                    let sent = match event {
+                        SensorEvent::Measured(s) => {
+                            meas_seq += 1;
+                            let msg =
+                                wire::measured(run_id, meas_seq - 1, truth_stamp, now_ns(), &s);
+                            meas_pub.send_copy(msg).map(|_| x.measured_published += 1)
+                        }
+                        SensorEvent::Gps(r) => {
+                            gps_seq += 1;
+                            let msg = wire::gps(run_id, gps_seq - 1, start_ns, now_ns(), &r);
+                            gps_pub.send_copy(msg).map(|_| x.gps_published += 1)
+                        }
+                        SensorEvent::Imu(s) => {
+                            imu_seq += 1;
+                            let msg = wire::imu(run_id, imu_seq - 1, truth_stamp, now_ns(), &s);
+                            imu_pub.send_copy(msg).map(|_| x.imu_published += 1)
+                        }
+                    };
+                    if sent.is_err() {
+                        x.send_errors += 1;
+                    }
+                });
+                let c = stage.counters();
+                x.imu_faulted = c.imu_faulted;
+                x.gps_faulted = c.gps_faulted;
                 first = false;
             }
             newest.map(|s| w.woke_ns.saturating_sub(s))
@@ -421,11 +314,11 @@ fn run() -> i32 {
         }
     }
     // ---- after the loop ----
-    if let Emulation::Sensors { gps, .. } = &emulation {
-        x.gps_produced = gps.produced;
-        x.gps_dropped = gps.dropped;
-        x.gps_outage_skipped = gps.outage_skipped;
-    }
+    let counters = stage.counters();
+    x.gps_produced = counters.gps_produced;
+    x.gps_dropped = counters.gps_dropped;
+    x.gps_outage_skipped = counters.gps_outage_skipped;
+    x.gps_delay_overflow = counters.gps_delay_overflow;
     let mut topics = BTreeMap::new();
     topics.insert("truth".to_string(), TopicStats::of(&truth));
     topics.insert("control".to_string(), TopicStats::of(&control));
