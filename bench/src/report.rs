@@ -30,7 +30,10 @@ pub struct BenchReport {
     pub lockstep: LockstepSection,
     pub loop_jitter: Conditions<JitterSection>,
     pub ipc: Conditions<IpcSection>,
+    /// Measurement 5, data-triggered (the default of `quadctl run`).
     pub sensor_to_actuator: SensorToActuator,
+    /// Measurement 5 again, time-triggered, right after it in the same bench run.
+    pub sensor_to_actuator_time: SensorToActuator,
     pub targets: Vec<TargetCheck>,
     /// Percentile files written beside bench.json.
     pub files: Vec<String>,
@@ -558,24 +561,51 @@ impl BenchReport {
         Self::ipc_tables(&mut s, &self.ipc.idle);
 
         let _ = writeln!(s, "### 5. Sensor-to-actuator latency in `quadctl run`\n");
+        let runs = [&self.sensor_to_actuator, &self.sensor_to_actuator_time];
+        let measured = runs
+            .iter()
+            .all(|sa| sa.imu_to_command.is_some() && sa.imu_to_plant.is_some());
+        if measured {
+            let _ = writeln!(s, "| trigger | path | {PCT_HEAD} |\n|---|---|{PCT_SEP}");
+            for sa in runs {
+                let t = &sa.trigger;
+                if let Some(a) = &sa.imu_to_command {
+                    let _ = writeln!(s, "| {t} | IMU stamp → command sent | {} |", row_ns(a));
+                }
+                if let Some(a) = &sa.publish_to_command {
+                    let _ = writeln!(
+                        s,
+                        "| {t} | of it: IMU published → command sent | {} |",
+                        row_ns(a)
+                    );
+                }
+                if let Some(b) = &sa.imu_to_plant {
+                    let _ = writeln!(s, "| {t} | IMU stamp → command in plant | {} |", row_ns(b));
+                }
+            }
+            let p50 = |sa: &SensorToActuator| sa.imu_to_command.as_ref().map(|x| x.p50_ns);
+            if let (Some(d), Some(t)) = (p50(runs[0]), p50(runs[1])) {
+                let _ = writeln!(
+                    s,
+                    "\nIMU stamp → command sent p50, time-triggered / data-triggered: {:.2}×\n",
+                    t as f64 / d.max(1) as f64
+                );
+            }
+        } else {
+            for sa in runs {
+                let _ = writeln!(s, "**{}** ({}): {}\n", sa.status, sa.trigger, sa.reason);
+            }
+        }
+        for sa in runs {
+            if let Some(c) = &sa.command {
+                let _ = writeln!(s, "Run: `{c}`.\n");
+            }
+        }
         let sa = &self.sensor_to_actuator;
-        match (&sa.imu_to_command, &sa.imu_to_plant) {
-            (Some(a), Some(b)) => {
-                let _ = writeln!(s, "| path | {PCT_HEAD} |\n|---|{PCT_SEP}");
-                let _ = writeln!(s, "| IMU stamp → command sent | {} |", row_ns(a));
-                let _ = writeln!(s, "| IMU stamp → command in plant | {} |\n", row_ns(b));
-            }
-            _ => {
-                let _ = writeln!(s, "**{}**: {}\n", sa.status, sa.reason);
-            }
-        }
-        if let Some(c) = &sa.command {
-            let _ = writeln!(s, "Run: `{c}`.\n");
-        }
         if !sa.proxies.is_empty() {
             let _ = writeln!(
                 s,
-                "Related figures of that run (proxies, **not** the sensor-to-actuator latency):\n"
+                "Related figures of the data-triggered run (proxies, **not** the sensor-to-actuator latency):\n"
             );
             let _ = writeln!(s, "| figure | {PCT_HEAD} |\n|---|{PCT_SEP}");
             for (label, x) in &sa.proxies {

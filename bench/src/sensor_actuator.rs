@@ -18,8 +18,16 @@ pub struct SensorToActuator {
     /// `pending` or `measured`.
     pub status: String,
     pub reason: String,
+    /// What started the controller's and the sensors' cycles in that run: `data` (the input's
+    /// arrival) or `time` (the period boundary plus a phase).
+    #[serde(default)]
+    pub trigger: String,
     /// IMU stamp → motor command published by the controller.
     pub imu_to_command: Option<Summary>,
+    /// Of it: the IMU sample published by the sensors → the command published (the
+    /// controller's own part: its wake-up and cycle).
+    #[serde(default)]
+    pub publish_to_command: Option<Summary>,
     /// IMU stamp → motor command received by plant-sim.
     pub imu_to_plant: Option<Summary>,
     /// Related figures of `quadctl run` that are not the requested ones, by label.
@@ -33,7 +41,9 @@ impl SensorToActuator {
         Self {
             status: "pending".into(),
             reason: reason.into(),
+            trigger: String::new(),
             imu_to_command: None,
+            publish_to_command: None,
             imu_to_plant: None,
             proxies: Vec::new(),
             command: None,
@@ -49,6 +59,12 @@ impl SensorToActuator {
                 .filter(|s| s.count > 0)
         };
         let a = summary("/sensor_to_actuator/imu_to_command");
+        let publish_to_command = summary("/sensor_to_actuator/publish_to_command");
+        let trigger = timing
+            .pointer("/sensor_to_actuator/trigger")
+            .and_then(|v| v.as_str())
+            .unwrap_or("")
+            .to_string();
         let b = summary("/sensor_to_actuator/imu_to_plant");
         let mut proxies = Vec::new();
         for (label, ptr) in [
@@ -74,7 +90,9 @@ impl SensorToActuator {
             (Some(a), Some(b)) => Self {
                 status: "measured".into(),
                 reason: String::new(),
+                trigger,
                 imu_to_command: Some(a),
+                publish_to_command,
                 imu_to_plant: Some(b),
                 proxies,
                 command: Some(command.into()),
@@ -86,7 +104,9 @@ impl SensorToActuator {
                          record publish − MotorCommand::source_stamp_ns, plant-sim receive − \
                          source_stamp_ns); the proxies below are related figures, not these latencies"
                     .into(),
+                trigger,
                 imu_to_command: None,
+                publish_to_command,
                 imu_to_plant: None,
                 proxies,
                 command: Some(command.into()),

@@ -16,12 +16,11 @@ use crate::stats::{new_hist, Hist, Summary};
 use control_core::config::ConfigError;
 use control_core::controller::ControllerKind;
 use control_core::estimator::Estimator;
-use control_core::{AdrcController, ControlInput, Controller, FlController};
+use control_core::ControlInput;
 use nalgebra::Vector3;
-use plant_sim::{dynamics, Plant};
 use rt_runtime::now_ns;
 use scenario::Scenario;
-use sensors::{GpsEmulator, ImuEmulator, SensorProfile, TrueKinematics};
+use sensors::{GpsEmulator, ImuEmulator, SensorProfile};
 use serde::{Deserialize, Serialize};
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -61,41 +60,6 @@ pub struct StepCostHists {
     pub clock_read: Hist,
 }
 
-fn build_controller(
-    scenario: &Scenario,
-    kind: ControllerKind,
-) -> Result<Box<dyn Controller>, ConfigError> {
-    let design = scenario.design()?.resolve_eso(true);
-    Ok(match kind {
-        ControllerKind::Adrc => Box::new(AdrcController::new(&design)?),
-        ControllerKind::Fl => Box::new(FlController::new(&design)?),
-    })
-}
-
-fn steps_of(period: f64, step: f64, field: &str) -> Result<usize, ConfigError> {
-    let n = period / step;
-    if (n - n.round()).abs() > 1e-6 || n.round() < 1.0 {
-        return Err(ConfigError::new(
-            field,
-            period,
-            format!("must be a whole number of plant steps ({step} s)"),
-            "period = n * plant.step_s",
-        ));
-    }
-    Ok(n.round() as usize)
-}
-
-fn kinematics(plant: &Plant) -> TrueKinematics {
-    let s = plant.state();
-    TrueKinematics {
-        position: dynamics::position(s),
-        velocity: dynamics::velocity(s),
-        acceleration: plant.acceleration(),
-        euler: dynamics::euler(s),
-        rates: dynamics::rates(s),
-    }
-}
-
 /// One closed-loop pass of `duration_s`; records into the histograms when given. Returns the
 /// number of control steps run and whether the pass diverged.
 fn pass(
@@ -106,13 +70,13 @@ fn pass(
     mut plant_hist: Option<&mut Hist>,
 ) -> Result<(usize, bool), ConfigError> {
     let design = scenario.design()?;
-    let mut ctrl = build_controller(scenario, kind)?;
+    let mut ctrl = kind.build(&scenario.design()?.resolve_eso(true))?;
     let params = scenario.vehicle;
     let step = scenario.plant.step_s;
     let mut plant = scenario.plant();
-    let ctrl_steps = steps_of(design.period, step, "controller.rate_hz")?;
+    let ctrl_steps = scenario::steps_of(design.period, step, "controller.rate_hz")?;
     let imu_cfg = scenario.sensors.imu_config();
-    let imu_steps = steps_of(1.0 / imu_cfg.rate_hz, step, "sensors.imu.rate_hz")?;
+    let imu_steps = scenario::steps_of(1.0 / imu_cfg.rate_hz, step, "sensors.imu.rate_hz")?;
     let mag = Vector3::from_column_slice(&imu_cfg.mag_field_ned);
     let p0 = Vector3::from_column_slice(&scenario.initial.position);
     let gps_cfg = scenario.sensors.gps_config();
@@ -134,7 +98,7 @@ fn pass(
     let mut control_steps = 0;
     for j in 0..=n_plant {
         let t = j as f64 * step;
-        let truth = kinematics(&plant);
+        let truth = scenario::true_kinematics(&plant);
         gps.tick(t, &truth);
         while let Some(g) = gps.poll(t) {
             let reading = g.reading();

@@ -672,14 +672,17 @@ impl Ctx<'_> {
         }
     }
 
-    /// Measurement 5: a short `quadctl run` on the measured CPU, its timing.json read.
-    fn sensor_to_actuator(&mut self) -> SensorToActuator {
+    /// Measurement 5: a short `quadctl run` on the measured CPU with the given trigger, its
+    /// timing.json read.
+    fn sensor_to_actuator(&mut self, trigger: &str) -> SensorToActuator {
         let Some(quadctl) = self.cfg.quadctl.clone() else {
             return SensorToActuator::pending("no quadctl binary given to run `quadctl run`");
         };
-        let out = self.scratch.dir.join("run");
+        let out = self.scratch.dir.join(format!("run-{trigger}"));
         let mut args = vec![
             "run".to_string(),
+            "--trigger".to_string(),
+            trigger.to_string(),
             "--duration".to_string(),
             format!("{}", self.plan.run_s),
             "--out".to_string(),
@@ -695,7 +698,7 @@ impl Ctx<'_> {
         }
         let shown = format!("quadctl {}", args.join(" "));
         (self.log)(&format!(
-            "sensor-to-actuator: quadctl run for {} s",
+            "sensor-to-actuator: quadctl run --trigger {trigger} for {} s",
             self.plan.run_s
         ));
         let result = ChildProc::spawn("quadctl run", &quadctl, &args).and_then(|mut c| {
@@ -825,7 +828,7 @@ fn targets(report: &BenchReport) -> Vec<TargetCheck> {
                 "×",
                 1.2,
                 true,
-                "no cyclictest",
+                if v.is_some() { "" } else { "no cyclictest" },
             ));
         }
     }
@@ -852,7 +855,34 @@ fn targets(report: &BenchReport) -> Vec<TargetCheck> {
         "µs",
         2.0,
         true,
-        "not measured",
+        if nc.is_some() { "" } else { "not measured" },
+    ));
+    let p50 = |sa: &SensorToActuator| {
+        sa.imu_to_command
+            .as_ref()
+            .filter(|s| s.count > 0)
+            .map(|s| s.p50_ns as f64 / 1000.0)
+    };
+    let (data, time) = (
+        p50(&report.sensor_to_actuator),
+        p50(&report.sensor_to_actuator_time),
+    );
+    let beside = match time {
+        Some(t) => format!("time-triggered in the same run: {t:.1} µs"),
+        None => "time-triggered run not measured".into(),
+    };
+    t.push(target(
+        "IMU stamp → command sent p50 (data-triggered)",
+        "≤ 60 µs",
+        data,
+        "µs",
+        60.0,
+        true,
+        &if data.is_some() {
+            beside
+        } else {
+            "not measured".into()
+        },
     ));
     for c in &report.lockstep.controllers {
         t.push(target(
@@ -988,7 +1018,9 @@ pub fn run(
     };
     let jitter_idle = ctx.jitter("idle");
     let ipc_idle = ctx.ipc("idle");
-    let sensor_to_actuator = ctx.sensor_to_actuator();
+    // Data-triggered (the default) and time-triggered, back to back in the same bench run.
+    let sensor_to_actuator = ctx.sensor_to_actuator("data");
+    let sensor_to_actuator_time = ctx.sensor_to_actuator("time");
     let (mut jitter_load, mut ipc_load) = (None, None);
     if cfg.load {
         let bound = (1.5 * (plan.jitter_s() + plan.ipc_s()) + 120.0) as u64;
@@ -1046,6 +1078,7 @@ pub fn run(
             load: ipc_load,
         },
         sensor_to_actuator,
+        sensor_to_actuator_time,
         targets: Vec::new(),
         files: hists.iter().map(|(n, _)| n.clone()).collect(),
     };

@@ -63,6 +63,15 @@ impl ControllerKind {
             ControllerKind::Fl => "fl",
         }
     }
+
+    /// The law of this kind for `design`: the one place a kind becomes a controller (add a
+    /// new law here).
+    pub fn build(self, design: &Design) -> Result<Box<dyn Controller>, ConfigError> {
+        Ok(match self {
+            ControllerKind::Adrc => Box::new(crate::AdrcController::new(design)?),
+            ControllerKind::Fl => Box::new(crate::FlController::new(design)?),
+        })
+    }
 }
 
 pub trait Controller {

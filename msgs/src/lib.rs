@@ -5,6 +5,7 @@
 //! payload by name, size and alignment, and a struct defined twice (or renamed by a module
 //! move) would be refused as incompatible. No control logic lives here.
 
+pub mod drain;
 pub mod header;
 pub mod inbox;
 pub mod invalid;
@@ -16,6 +17,7 @@ pub mod seq;
 pub mod service;
 pub mod transport;
 
+pub use drain::{drain_into, Drained};
 pub use header::{Header, Message};
 pub use inbox::{Inbox, FUTURE_TOLERANCE_NS};
 pub use invalid::InvalidReason;
@@ -27,7 +29,10 @@ pub use messages::{
 pub use names::{NameError, ServiceNames, Topic};
 pub use runenv::{cleanup_dead_nodes, Role, RunEnv, RunEnvError};
 pub use seq::{SeqEvent, SeqTracker};
-pub use service::{open_service, publisher, subscriber, Qos, ServiceError, MAX_LOANS};
+pub use service::{
+    listener, notifier, open_event, open_service, publisher, subscriber, Qos, ServiceError,
+    DATA_EVENT, MAX_LOANS,
+};
 pub use transport::{prefill_publisher, RtIpc, Transport};
 
 /// The iceoryx2 this crate was built against: use it, so every process runs one version.

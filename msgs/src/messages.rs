@@ -230,26 +230,37 @@ impl StateMeasurement {
 }
 impl_message!(StateMeasurement, Topic::Measured);
 
-/// What the rotors are told to do.
-#[repr(u8)]
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum MotorMode {
-    /// Rotors off (before start, after stop).
-    Disarmed = 0,
-    /// Normal control.
-    Normal = 1,
-    /// The controller is in a failsafe (descent); forces are still applied.
-    Failsafe = 2,
+/// A `#[repr(u8)]` enum a message carries as its byte, and its one decoder from that byte
+/// (`None` for a byte that names no variant: the validators refuse it).
+macro_rules! wire_enum {
+    ($(#[$m:meta])* pub enum $name:ident { $($(#[$vm:meta])* $var:ident = $val:literal,)+ }) => {
+        $(#[$m])*
+        #[repr(u8)]
+        #[derive(Debug, Clone, Copy, PartialEq, Eq)]
+        pub enum $name {
+            $($(#[$vm])* $var = $val,)+
+        }
+
+        impl $name {
+            pub fn from_u8(v: u8) -> Option<Self> {
+                match v {
+                    $($val => Some(Self::$var),)+
+                    _ => None,
+                }
+            }
+        }
+    };
 }
 
-impl MotorMode {
-    pub fn from_u8(v: u8) -> Option<Self> {
-        match v {
-            0 => Some(Self::Disarmed),
-            1 => Some(Self::Normal),
-            2 => Some(Self::Failsafe),
-            _ => None,
-        }
+wire_enum! {
+    /// What the rotors are told to do.
+    pub enum MotorMode {
+        /// Rotors off (before start, after stop).
+        Disarmed = 0,
+        /// Normal control.
+        Normal = 1,
+        /// The controller is in a failsafe (descent); forces are still applied.
+        Failsafe = 2,
     }
 }
 
@@ -291,64 +302,39 @@ impl MotorCommand {
 }
 impl_message!(MotorCommand, Topic::Motor);
 
-/// The controller's operating mode (reaction to failures, DESIGN.md "Failure is a feature").
-#[repr(u8)]
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum ControllerMode {
-    /// Waiting for the first samples or the start instant.
-    Startup = 0,
-    Normal = 1,
-    /// Stale IMU: hold the last command.
-    Hold = 2,
-    /// Stale or absurd GPS: IMU dead reckoning.
-    DeadReckon = 3,
-    FailsafeDescent = 4,
-    /// Failsafe on the ground: rotors off.
-    MotorsOff = 5,
-    /// Position lost (GPS invalid), IMU fresh: the law holds the position where it was lost,
-    /// on the dead-reckoned estimate, for a limited time.
-    PositionHold = 6,
-}
-
-impl ControllerMode {
-    pub fn from_u8(v: u8) -> Option<Self> {
-        match v {
-            0 => Some(Self::Startup),
-            1 => Some(Self::Normal),
-            2 => Some(Self::Hold),
-            3 => Some(Self::DeadReckon),
-            4 => Some(Self::FailsafeDescent),
-            5 => Some(Self::MotorsOff),
-            6 => Some(Self::PositionHold),
-            _ => None,
-        }
+wire_enum! {
+    /// The controller's operating mode (reaction to failures, DESIGN.md "Failure is a feature").
+    pub enum ControllerMode {
+        /// Waiting for the first samples or the start instant.
+        Startup = 0,
+        Normal = 1,
+        /// Stale IMU: hold the last command.
+        Hold = 2,
+        /// Stale or absurd GPS: IMU dead reckoning.
+        DeadReckon = 3,
+        FailsafeDescent = 4,
+        /// Failsafe on the ground: rotors off.
+        MotorsOff = 5,
+        /// Position lost (GPS invalid), IMU fresh: the law holds the position where it was lost,
+        /// on the dead-reckoned estimate, for a limited time.
+        PositionHold = 6,
     }
 }
 
-/// Why the controller is in a failsafe ([`ControllerTelemetry::failsafe_reason`]).
-#[repr(u8)]
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum FailsafeReason {
-    None = 0,
-    /// The newest IMU sample (or sampled-truth measurement) is older than the limit.
-    ImuStale = 1,
-    /// The estimator's `position_valid` dropped (GPS lost beyond its timeout).
-    GpsInvalid = 2,
-    /// The deadline monitor escalated (consecutive misses, action `failsafe`).
-    DeadlineEscalation = 3,
+wire_enum! {
+    /// Why the controller is in a failsafe ([`ControllerTelemetry::failsafe_reason`]).
+    pub enum FailsafeReason {
+        None = 0,
+        /// The newest IMU sample (or sampled-truth measurement) is older than the limit.
+        ImuStale = 1,
+        /// The estimator's `position_valid` dropped (GPS lost beyond its timeout).
+        GpsInvalid = 2,
+        /// The deadline monitor escalated (consecutive misses, action `failsafe`).
+        DeadlineEscalation = 3,
+    }
 }
 
 impl FailsafeReason {
-    pub fn from_u8(v: u8) -> Option<Self> {
-        match v {
-            0 => Some(Self::None),
-            1 => Some(Self::ImuStale),
-            2 => Some(Self::GpsInvalid),
-            3 => Some(Self::DeadlineEscalation),
-            _ => None,
-        }
-    }
-
     pub fn name(self) -> &'static str {
         match self {
             Self::None => "none",
@@ -447,25 +433,13 @@ impl ControllerTelemetry {
 }
 impl_message!(ControllerTelemetry, Topic::Telemetry);
 
-/// Which process a [`HealthStats`] comes from.
-#[repr(u8)]
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum ProcessKind {
-    Supervisor = 0,
-    Plant = 1,
-    Sensors = 2,
-    Controller = 3,
-}
-
-impl ProcessKind {
-    pub fn from_u8(v: u8) -> Option<Self> {
-        match v {
-            0 => Some(Self::Supervisor),
-            1 => Some(Self::Plant),
-            2 => Some(Self::Sensors),
-            3 => Some(Self::Controller),
-            _ => None,
-        }
+wire_enum! {
+    /// Which process a [`HealthStats`] comes from.
+    pub enum ProcessKind {
+        Supervisor = 0,
+        Plant = 1,
+        Sensors = 2,
+        Controller = 3,
     }
 }
 

@@ -7,9 +7,12 @@
 use crate::header::Message;
 use crate::names::{ServiceNames, Topic};
 use iceoryx2::node::Node;
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
+use iceoryx2::service::port_factory::event::PortFactory as EventFactory;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
 use thiserror::Error;
 
@@ -137,4 +140,50 @@ pub fn subscriber<S: iceoryx2::service::Service, M: Message>(
         .buffer_size(M::TOPIC.qos().subscriber_max_buffer_size)
         .create()
         .map_err(|e| err("subscriber", svc.name().as_str(), format!("{e:?}")))
+}
+
+/// The event id a publisher notifies after sending data (the only one used).
+pub const DATA_EVENT: usize = 1;
+
+/// The event service beside `topic`'s publish-subscribe service (the same name, another
+/// messaging pattern): the topic's publisher notifies after each send, so a reader can sleep
+/// until data arrives (data-triggered cycles). Lifecycle events are off: a reader wakes for data
+/// only.
+pub fn open_event<S: iceoryx2::service::Service>(
+    node: &Node<S>,
+    names: &ServiceNames,
+    topic: Topic,
+) -> Result<EventFactory<S>, ServiceError> {
+    let name = names.get(topic);
+    let q = topic.qos();
+    let service_name = ServiceName::new(name).map_err(|e| err("invalid name", name, e))?;
+    node.service_builder(&service_name)
+        .event()
+        .max_notifiers(q.max_publishers)
+        .max_listeners(q.max_subscribers)
+        .max_nodes(q.max_nodes)
+        .disable_notifier_created_event()
+        .disable_notifier_dropped_event()
+        .disable_notifier_dead_event()
+        .open_or_create()
+        .map_err(|e| err("open_or_create event", name, format!("{e:?}")))
+}
+
+/// The notifier a topic's publisher wakes its readers with.
+pub fn notifier<S: iceoryx2::service::Service>(
+    svc: &EventFactory<S>,
+) -> Result<Notifier<S>, ServiceError> {
+    svc.notifier_builder()
+        .default_event_id(EventId::new(DATA_EVENT))
+        .create()
+        .map_err(|e| err("notifier", svc.name().as_str(), format!("{e:?}")))
+}
+
+/// The listener a data-triggered reader sleeps on.
+pub fn listener<S: iceoryx2::service::Service>(
+    svc: &EventFactory<S>,
+) -> Result<Listener<S>, ServiceError> {
+    svc.listener_builder()
+        .create()
+        .map_err(|e| err("listener", svc.name().as_str(), format!("{e:?}")))
 }

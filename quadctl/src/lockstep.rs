@@ -17,7 +17,6 @@ use control_core::config::ConfigError;
 use control_core::controller::{wrap_angle, ControllerKind};
 use control_core::estimator::EstimatorHealth;
 use control_core::model::FlState;
-use control_core::{AdrcController, Controller, FlController};
 use msgs::{GpsSample, ImuSample, Inbox, MotorCommand, MotorMode, StateMeasurement};
 use nalgebra::Vector3;
 use plant_sim::dynamics;
@@ -25,7 +24,7 @@ use plant_sim::Plant;
 use rt_controller::node::{DEFAULT_PHASE_US, MAX_INPUT_AGE_NS};
 use rt_controller::task::{ControllerTask, CycleInput, CycleOutput};
 use scenario::Scenario;
-use sensors::{wire, SensorEvent, SensorProfile, SensorStage, TrueKinematics};
+use sensors::{wire, SensorEvent, SensorProfile, SensorStage};
 use std::time::Instant;
 
 /// How the lockstep runner drives the controller (see the module documentation).
@@ -148,29 +147,6 @@ const DIVERGENCE_LIMIT: f64 = 50.0;
 /// A commanded rotor force beyond this many f_max means the control law has diverged.
 const FORCE_DIVERGENCE_FACTOR: f64 = 100.0;
 
-pub fn build_controller(
-    scenario: &Scenario,
-    kind: ControllerKind,
-) -> Result<Box<dyn Controller>, ConfigError> {
-    let on_estimates = scenario.sensors.profile != SensorProfile::Truth;
-    let design = scenario.design()?.resolve_eso(on_estimates);
-    Ok(match kind {
-        ControllerKind::Adrc => Box::new(AdrcController::new(&design)?),
-        ControllerKind::Fl => Box::new(FlController::new(&design)?),
-    })
-}
-
-fn kinematics(plant: &Plant) -> TrueKinematics {
-    let s = plant.state();
-    TrueKinematics {
-        position: dynamics::position(s),
-        velocity: dynamics::velocity(s),
-        acceleration: plant.acceleration(),
-        euler: dynamics::euler(s),
-        rates: dynamics::rates(s),
-    }
-}
-
 /// The controller process in simulated time: its task, its inboxes (validation and staleness
 /// as in `rt_controller::node`), the messages published since its last cycle, and the plant
 /// process's view of the motor command.
@@ -216,19 +192,6 @@ pub struct TaskStats {
     pub motor_rejected: u64,
 }
 
-fn steps_of(period: f64, step: f64, field: &str) -> Result<usize, ConfigError> {
-    let n = period / step;
-    if (n - n.round()).abs() > 1e-6 || n.round() < 1.0 {
-        return Err(ConfigError::new(
-            field,
-            period,
-            format!("must be a whole number of plant steps ({step} s)"),
-            "period = n * plant.step_s",
-        ));
-    }
-    Ok(n.round() as usize)
-}
-
 /// A lockstep run advanced one control sample at a time, so long runs (soaks) can stream
 /// their samples instead of keeping them.
 pub struct Lockstep {
@@ -256,7 +219,7 @@ impl Lockstep {
         let design = scenario.design()?;
         let params = scenario.vehicle;
         let step = scenario.plant.step_s;
-        let ctrl_steps = steps_of(design.period, step, "controller.rate_hz")?;
+        let ctrl_steps = scenario::steps_of(design.period, step, "controller.rate_hz")?;
         let faults = sensors::faults::FaultSchedule {
             faults: scenario.faults.clone(),
         };
@@ -388,7 +351,7 @@ impl Lockstep {
         loop {
             let j = self.j;
             let t = self.time_of(j);
-            let truth = kinematics(&self.plant);
+            let truth = scenario::true_kinematics(&self.plant);
             let d = &mut self.drive;
             let stamp = d.stamp_ns(j);
             self.stage.step(j as u64, t, &truth, |event| match event {

@@ -269,10 +269,30 @@ fn quick_bench_produces_every_figure() {
         "sensor_to_actuator.imu_to_command",
     );
     summary(get(sa, "imu_to_plant"), "sensor_to_actuator.imu_to_plant");
+    summary(
+        get(sa, "publish_to_command"),
+        "sensor_to_actuator.publish_to_command",
+    );
+    assert_eq!(get(sa, "trigger").as_str(), Some("data"), "{sa}");
+    // The time-triggered figure beside it, from the same bench run.
+    let st = get(&j, "sensor_to_actuator_time");
+    assert_eq!(get(st, "status").as_str(), Some("measured"), "{st}");
+    assert_eq!(get(st, "trigger").as_str(), Some("time"), "{st}");
+    summary(
+        get(st, "imu_to_command"),
+        "sensor_to_actuator_time.imu_to_command",
+    );
 
     for t in get(&j, "targets").as_array().expect("targets") {
         if !t["measured"].is_null() {
             finite(&t["measured"], &format!("target {}", t["name"]));
+            // A measured row must not tell the reader it was not measured.
+            let note = t["note"].as_str().unwrap_or("");
+            assert!(
+                !note.contains("not measured") && !note.contains("no cyclictest"),
+                "target {}: measured, but the note says {note:?}",
+                t["name"]
+            );
         }
     }
     let files = get(&j, "files").as_array().expect("files");

@@ -2,20 +2,12 @@
 //! message naming the field and the allowed range, exit code 2, no panic, and an existing
 //! run's data is never deleted.
 
+mod common;
+
+use common::{quadctl, stderr};
 use scenario::PAPER_TOML;
 use std::path::Path;
-use std::process::{Command, Output};
-
-fn quadctl(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_quadctl"))
-        .args(args)
-        .output()
-        .expect("quadctl runs")
-}
-
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
-}
+use std::process::Command;
 
 /// Runs `sim` on a scenario text and expects a refusal that mentions every `needles`.
 fn refused(dir: &Path, text: &str, needles: &[&str]) {

@@ -1,10 +1,11 @@
 //! `quadctl doctor` against fake `/proc` + `/sys` trees (a tuned Pi, a badly set-up Pi, a
 //! merely untuned box) and against this machine: statuses, fixes, `--json` and exit codes.
 
+mod common;
+
 use quadctl::doctor::{self, Facts, Options, Status};
 use std::fs;
 use std::path::Path;
-use std::process::Command;
 
 const HASH: &str = "0354a209029e7d094a819e2d4030ea331e6caaf0";
 
@@ -122,11 +123,9 @@ fn untuned_pc(root: &Path) {
     fs::remove_file(root.join("proc/device-tree/model")).expect("rm");
 }
 
+/// `quadctl` run to its end: (exit code, stdout, stderr).
 fn quadctl(args: &[&str]) -> (i32, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_quadctl"))
-        .args(args)
-        .output()
-        .expect("run quadctl");
+    let out = common::quadctl(args);
     (
         out.status.code().expect("exit code"),
         String::from_utf8_lossy(&out.stdout).into_owned(),

@@ -8,43 +8,12 @@
 //! The runs are serialized (one lock): parallel real-time runs on 2 cores would only measure
 //! each other.
 
+mod common;
+
+use common::{json, quadctl_bin, run_with_env as run, serial, short_scenario as scenario, text};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
-use std::sync::Mutex;
 use std::time::{Duration, Instant};
-
-static SERIAL: Mutex<()> = Mutex::new(());
-
-fn serial() -> std::sync::MutexGuard<'static, ()> {
-    SERIAL.lock().unwrap_or_else(|e| e.into_inner())
-}
-
-fn quadctl_bin() -> PathBuf {
-    let q = PathBuf::from(env!("CARGO_BIN_EXE_quadctl"));
-    let dir = q.parent().expect("bin dir").to_path_buf();
-    for b in ["plant-sim", "sensors", "rt-controller"] {
-        assert!(
-            dir.join(b).is_file(),
-            "the `{b}` binary is missing from {}: build every package first \
-             (`cargo test --workspace --release` or `cargo build --release --workspace`)",
-            dir.display()
-        );
-    }
-    q
-}
-
-/// The paper scenario cut to `duration` seconds (set-points at 2 s (z) and 5 s (x) stay).
-fn scenario(dir: &Path, duration: f64) -> PathBuf {
-    let text = scenario::PAPER_TOML.replacen(
-        "duration_s = 80.0",
-        &format!("duration_s = {duration:.1}"),
-        1,
-    );
-    assert!(text.contains(&format!("duration_s = {duration:.1}")));
-    let p = dir.join(format!("short{duration}.toml"));
-    std::fs::write(&p, text).expect("write scenario");
-    p
-}
 
 fn base_args(dir: &Path, scen: &Path, out: &str) -> Vec<String> {
     vec![
@@ -58,15 +27,6 @@ fn base_args(dir: &Path, scen: &Path, out: &str) -> Vec<String> {
     ]
 }
 
-fn run(args: &[String], env: &[(&str, &str)]) -> Output {
-    let mut c = Command::new(quadctl_bin());
-    c.args(args);
-    for (k, v) in env {
-        c.env(k, v);
-    }
-    c.output().expect("quadctl runs")
-}
-
 fn spawn(args: &[String]) -> Child {
     Command::new(quadctl_bin())
         .args(args)
@@ -74,20 +34,6 @@ fn spawn(args: &[String]) -> Child {
         .stderr(Stdio::piped())
         .spawn()
         .expect("quadctl starts")
-}
-
-fn text(o: &Output) -> String {
-    format!(
-        "status {:?}\nstdout:\n{}\nstderr:\n{}",
-        o.status,
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    )
-}
-
-fn json(path: &Path) -> serde_json::Value {
-    let bytes = std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-    serde_json::from_slice(&bytes).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
 }
 
 /// timeseries.csv as (header, rows).

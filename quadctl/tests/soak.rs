@@ -1,26 +1,12 @@
 //! `quadctl soak --lockstep`: the 2 h acceptance soak, every GPS fault kind with its
 //! expected reaction, bad input, and readable data after kill -9.
 
+mod common;
+
+use common::{quadctl, soak_report as report, stderr};
 use serde_json::Value;
-use std::path::Path;
-use std::process::{Command, Output};
+use std::process::Command;
 use std::time::{Duration, Instant};
-
-fn quadctl(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_quadctl"))
-        .args(args)
-        .output()
-        .expect("quadctl runs")
-}
-
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
-}
-
-fn report(dir: &Path) -> Value {
-    let text = std::fs::read(dir.join("soak.json")).expect("soak.json");
-    serde_json::from_slice(&text).expect("soak.json parses")
-}
 
 #[test]
 fn two_hour_lockstep_soak_with_bad_gps() {

@@ -6,40 +6,13 @@
 //! a failsafe whose entry cycle was more than one period late is put down to a stall, and
 //! the rest are counts, invariants and physical tolerances. The runs are serialized.
 
+mod common;
+
+use common::{quadctl_bin, run, serial, short_scenario, soak_report as report, text};
 use serde_json::Value;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Command, Output, Stdio};
-use std::sync::Mutex;
 use std::time::{Duration, Instant};
-
-static SERIAL: Mutex<()> = Mutex::new(());
-
-fn serial() -> std::sync::MutexGuard<'static, ()> {
-    SERIAL.lock().unwrap_or_else(|e| e.into_inner())
-}
-
-fn quadctl_bin() -> PathBuf {
-    let q = PathBuf::from(env!("CARGO_BIN_EXE_quadctl"));
-    let dir = q.parent().expect("bin dir").to_path_buf();
-    for b in ["plant-sim", "sensors", "rt-controller"] {
-        assert!(
-            dir.join(b).is_file(),
-            "the `{b}` binary is missing from {}: build every package first \
-             (`cargo test --workspace --release`)",
-            dir.display()
-        );
-    }
-    q
-}
-
-/// The paper scenario cut to 30 s: the soak loops it (mission period 30 s).
-fn scenario(dir: &Path) -> PathBuf {
-    let text = scenario::PAPER_TOML.replacen("duration_s = 80.0", "duration_s = 30.0", 1);
-    assert!(text.contains("duration_s = 30.0"));
-    let p = dir.join("short30.toml");
-    std::fs::write(&p, text).expect("write scenario");
-    p
-}
 
 fn soak_args(dir: &Path, out: &Path, faults: &str, sensors: &str, duration: &str) -> Vec<String> {
     let f = dir.join("faults.toml");
@@ -59,7 +32,7 @@ fn soak_args(dir: &Path, out: &Path, faults: &str, sensors: &str, duration: &str
         "--faults",
         f.to_str().expect("utf8"),
         "--scenario",
-        scenario(dir).to_str().expect("utf8"),
+        short_scenario(dir, 30.0).to_str().expect("utf8"),
         "--out",
         out.to_str().expect("utf8"),
         "--ipc-base",
@@ -68,26 +41,6 @@ fn soak_args(dir: &Path, out: &Path, faults: &str, sensors: &str, duration: &str
     .iter()
     .map(|s| s.to_string())
     .collect()
-}
-
-fn run(args: &[String]) -> Output {
-    Command::new(quadctl_bin())
-        .args(args)
-        .output()
-        .expect("quadctl runs")
-}
-
-fn text(o: &Output) -> String {
-    format!(
-        "{}\n{}",
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    )
-}
-
-fn report(dir: &Path) -> Value {
-    let b = std::fs::read(dir.join("soak.json")).expect("soak.json");
-    serde_json::from_slice(&b).expect("soak.json parses")
 }
 
 /// The checks of one process fault, by name: Some(ok) when decided.

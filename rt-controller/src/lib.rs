@@ -5,4 +5,5 @@
 //! `rt-runtime`.
 
 pub mod node;
+pub mod process;
 pub mod task;

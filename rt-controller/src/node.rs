@@ -1,6 +1,6 @@
 //! The controller process's I/O around [`ControllerTask`]: the subscribers, their inboxes
 //! (validation + sequence accounting), fixed drain buffers and the publishers. Generic over the
-//! iceoryx2 service so tests can run the real cycle on `local::Service`.
+//! iceoryx2 service (one whose event listener has a file descriptor to wait on).
 //!
 //! [`ControllerNode::cycle`] is the body of the RT loop: drain without blocking, run the task,
 //! publish. It allocates nothing (drain buffers are fixed arrays sized to the subscriber
@@ -9,16 +9,18 @@
 
 use crate::task::{ControllerTask, CycleInput, CycleOutput, MeasurementSource};
 use msgs::iceoryx2::node::Node;
+use msgs::iceoryx2::port::listener::Listener;
 use msgs::iceoryx2::port::publisher::Publisher;
 use msgs::iceoryx2::port::subscriber::Subscriber;
+use msgs::iceoryx2::prelude::FileDescriptorBased;
 use msgs::iceoryx2::service::Service;
 use msgs::{
-    open_service, publisher, subscriber, ControllerTelemetry, GpsSample, HealthStats, ImuSample,
-    Inbox, Message, MotorCommand, ProcessKind, RunControl, ServiceError, ServiceNames,
+    drain_into, listener, open_event, open_service, publisher, subscriber, ControllerTelemetry,
+    Drained, GpsSample, ImuSample, Inbox, Message, MotorCommand, ServiceError, ServiceNames,
     StateMeasurement, Topic,
 };
-use rt_runtime::process::{health, TopicStats};
-use rt_runtime::{now_ns, sleep_until_ns, MonitorCounters, Wake};
+use rt_runtime::process::TopicStats;
+use rt_runtime::{now_ns, sleep_until_ns, wait_readable, Arrival, Readiness, Wake};
 
 /// Capacity of each drain buffer: the topic's subscriber buffer, so one drain empties it.
 const IMU_CAP: usize = 64;
@@ -34,38 +36,6 @@ pub const DEFAULT_PHASE_US: u64 = 600;
 pub const DEFAULT_GRACE_NS: u64 = 2_500_000;
 const GRACE_POLL_NS: u64 = 200_000;
 
-/// Fixed-size buffer the drained messages of one topic land in.
-struct Drained<M: Copy + Default, const N: usize> {
-    buf: [M; N],
-    len: usize,
-    /// Messages that did not fit (a drain always empties the subscriber).
-    overflow: u64,
-}
-
-impl<M: Copy + Default, const N: usize> Drained<M, N> {
-    fn new() -> Self {
-        Self {
-            buf: [M::default(); N],
-            len: 0,
-            overflow: 0,
-        }
-    }
-    fn push(&mut self, m: M) {
-        if self.len < N {
-            self.buf[self.len] = m;
-            self.len += 1;
-        } else {
-            // Keep the newest: shift is O(N) but happens only after a long stall.
-            self.buf.copy_within(1.., 0);
-            self.buf[N - 1] = m;
-            self.overflow += 1;
-        }
-    }
-    fn as_slice(&self) -> &[M] {
-        &self.buf[..self.len]
-    }
-}
-
 fn drain<S: Service, M: Message + Default, const N: usize>(
     sub: &Subscriber<S, M, ()>,
     inbox: &mut Inbox<M>,
@@ -73,91 +43,80 @@ fn drain<S: Service, M: Message + Default, const N: usize>(
     now: u64,
     receive_errors: &mut u64,
 ) {
-    loop {
-        match sub.receive() {
-            Ok(Some(sample)) => {
-                let m = *sample.payload();
-                if inbox.accept_fresh(&m, now, MAX_INPUT_AGE_NS).is_ok() {
-                    out.push(m);
-                }
-            }
-            Ok(None) => break,
-            Err(_) => {
-                *receive_errors += 1;
-                break;
-            }
-        }
+    if !drain_into(sub, inbox, out, now, MAX_INPUT_AGE_NS) {
+        *receive_errors += 1;
     }
 }
 
 pub struct ControllerNode<S: Service> {
-    run_id: u64,
-    instance: u64,
     imu_sub: Subscriber<S, ImuSample, ()>,
+    imu_listener: Listener<S>,
+    meas_listener: Listener<S>,
     gps_sub: Subscriber<S, GpsSample, ()>,
     meas_sub: Subscriber<S, StateMeasurement, ()>,
-    control_sub: Subscriber<S, RunControl, ()>,
     motor_pub: Publisher<S, MotorCommand, ()>,
     telemetry_pub: Publisher<S, ControllerTelemetry, ()>,
-    health_pub: Publisher<S, HealthStats, ()>,
     pub imu: Inbox<ImuSample>,
     pub gps: Inbox<GpsSample>,
     pub measured: Inbox<StateMeasurement>,
-    pub control: Inbox<RunControl>,
     imu_buf: Drained<ImuSample, IMU_CAP>,
     gps_buf: Drained<GpsSample, GPS_CAP>,
     meas_buf: Drained<StateMeasurement, MEAS_CAP>,
-    health_seq: u64,
     /// How long a cycle waits for its sample after its scheduled start.
     pub grace_ns: u64,
     /// Sleeps spent waiting for a late sample.
     pub grace_polls: u64,
     pub send_errors: u64,
     pub receive_errors: u64,
-    pub stop_requested: bool,
+    /// Failed waits on an input event (data-triggered).
+    pub wait_errors: u64,
     /// Newest sensor sample's stamp → this cycle's motor command published (ns); `None` before
     /// the first sample (sensor-to-actuator latency, first half).
     pub last_sensor_to_command_ns: Option<u64>,
+    /// This cycle's newest sensor sample published → the motor command computed from it
+    /// published (ns): the controller's own reaction, wake-up included; `None` when the
+    /// command did not come from a sample received in this cycle.
+    pub last_publish_to_command_ns: Option<u64>,
+    /// Header of the newest sensor sample received in the current cycle.
+    cycle_input: Option<msgs::Header>,
+    /// The clock the data-triggered wait judges stamps and its deadline by: CLOCK_MONOTONIC;
+    /// a test on a simulated timeline replaces it.
+    pub clock: fn() -> u64,
 }
 
-impl<S: Service> ControllerNode<S> {
-    pub fn new(
-        node: &Node<S>,
-        names: &ServiceNames,
-        run_id: u64,
-        instance: u64,
-    ) -> Result<Self, ServiceError> {
+impl<S: Service> ControllerNode<S>
+where
+    Listener<S>: FileDescriptorBased,
+{
+    pub fn new(node: &Node<S>, names: &ServiceNames, run_id: u64) -> Result<Self, ServiceError> {
         let imu_svc = open_service::<S, ImuSample>(node, names)?;
         let gps_svc = open_service::<S, GpsSample>(node, names)?;
         let meas_svc = open_service::<S, StateMeasurement>(node, names)?;
-        let control_svc = open_service::<S, RunControl>(node, names)?;
         let motor_svc = open_service::<S, MotorCommand>(node, names)?;
         let tel_svc = open_service::<S, ControllerTelemetry>(node, names)?;
-        let health_svc = open_service::<S, HealthStats>(node, names)?;
         Ok(Self {
-            run_id,
-            instance,
             imu_sub: subscriber(&imu_svc)?,
+            imu_listener: listener(&open_event(node, names, Topic::Imu)?)?,
+            meas_listener: listener(&open_event(node, names, Topic::Measured)?)?,
             gps_sub: subscriber(&gps_svc)?,
             meas_sub: subscriber(&meas_svc)?,
-            control_sub: subscriber(&control_svc)?,
             motor_pub: publisher(&motor_svc)?,
             telemetry_pub: publisher(&tel_svc)?,
-            health_pub: publisher(&health_svc)?,
             imu: Inbox::new(run_id),
             gps: Inbox::new(run_id),
             measured: Inbox::new(run_id),
-            control: Inbox::new(run_id),
-            imu_buf: Drained::new(),
-            gps_buf: Drained::new(),
-            meas_buf: Drained::new(),
-            health_seq: 0,
+            imu_buf: Drained::default(),
+            gps_buf: Drained::default(),
+            meas_buf: Drained::default(),
             grace_ns: DEFAULT_GRACE_NS,
             grace_polls: 0,
             send_errors: 0,
             receive_errors: 0,
-            stop_requested: false,
+            wait_errors: 0,
             last_sensor_to_command_ns: None,
+            last_publish_to_command_ns: None,
+            cycle_input: None,
+            clock: now_ns,
         })
     }
 
@@ -217,9 +176,8 @@ impl<S: Service> ControllerNode<S> {
         prev_exec_ns: u64,
     ) -> CycleOutput {
         let source = task.config().source;
-        self.imu_buf.len = 0;
-        self.gps_buf.len = 0;
-        self.meas_buf.len = 0;
+        // Data-triggered, the wait has drained the input already; what arrived since is
+        // drained here.
         let expected = task.expected_stamp_ns(wake.index);
         let mut newest = self.drain_all(source, wake.woke_ns);
         let give_up = wake.scheduled_ns.saturating_add(self.grace_ns);
@@ -230,7 +188,7 @@ impl<S: Service> ControllerNode<S> {
             }
             self.grace_polls += 1;
         }
-        task.cycle(&CycleInput {
+        let out = task.cycle(&CycleInput {
             index: wake.index,
             scheduled_ns: wake.scheduled_ns,
             woke_ns: wake.woke_ns,
@@ -239,7 +197,66 @@ impl<S: Service> ControllerNode<S> {
             imu: self.imu_buf.as_slice(),
             gps: self.gps_buf.as_slice(),
             measured: self.meas_buf.as_slice(),
-        })
+        });
+        self.cycle_input = match source {
+            MeasurementSource::Estimator => self.imu_buf.as_slice().last().map(|m| m.header),
+            MeasurementSource::Truth => self.meas_buf.as_slice().last().map(|m| m.header),
+        };
+        self.imu_buf.clear();
+        self.gps_buf.clear();
+        self.meas_buf.clear();
+        out
+    }
+
+    /// Data-triggered: sleeps on the input topic's event until a sample of `source` (the IMU,
+    /// or the sampled truth) has arrived, or until `deadline_ns`. The samples are drained here
+    /// and used by the next [`ControllerNode::compute`]. A wake-up without a new sample (a
+    /// notification for a sample drained before) sleeps again. Allocation-free.
+    pub fn wait_for_input(
+        &mut self,
+        source: MeasurementSource,
+        mut deadline_ns: u64,
+    ) -> Option<Arrival> {
+        loop {
+            let now = (self.clock)();
+            self.drain_all(source, now);
+            let newest = match source {
+                MeasurementSource::Estimator => self.imu_buf.as_slice().last().map(|m| m.header),
+                MeasurementSource::Truth => self.meas_buf.as_slice().last().map(|m| m.header),
+            };
+            let listener = match source {
+                MeasurementSource::Estimator => &self.imu_listener,
+                MeasurementSource::Truth => &self.meas_listener,
+            };
+            if let Some(h) = newest {
+                // Notifications of what was just drained would only wake the next wait.
+                let _ = listener.try_wait(|_| {});
+                return Some(Arrival {
+                    stamp_ns: h.stamp_ns,
+                    publish_ns: h.publish_ns,
+                });
+            }
+            if now >= deadline_ns {
+                return None;
+            }
+            // SAFETY: the listener's own descriptor, alive as long as the listener.
+            let fd = unsafe { listener.file_descriptor().native_handle() };
+            match wait_readable(fd, deadline_ns - now) {
+                // Woken: consume the notifications, drain and look again (a notification of a
+                // sample drained before wakes too).
+                Readiness::Readable => {
+                    let _ = listener.try_wait(|_| {});
+                }
+                // The deadline passed: one last look, then the cycle runs without it.
+                Readiness::TimedOut => deadline_ns = 0,
+                Readiness::Failed => {
+                    // A broken event channel must not turn into a spin: wait out the deadline.
+                    self.wait_errors += 1;
+                    sleep_until_ns(now_ns() + (deadline_ns - now));
+                    deadline_ns = 0;
+                }
+            }
+        }
     }
 
     /// Publishes the motor command and the telemetry of a cycle.
@@ -249,9 +266,14 @@ impl<S: Service> ControllerNode<S> {
         if self.motor_pub.send_copy(cmd).is_err() {
             self.send_errors += 1;
             self.last_sensor_to_command_ns = None;
+            self.last_publish_to_command_ns = None;
         } else {
             self.last_sensor_to_command_ns = (cmd.source_stamp_ns > 0)
                 .then(|| cmd.header.publish_ns.saturating_sub(cmd.source_stamp_ns));
+            self.last_publish_to_command_ns = self
+                .cycle_input
+                .filter(|h| h.stamp_ns == cmd.source_stamp_ns)
+                .map(|h| cmd.header.publish_ns.saturating_sub(h.publish_ns));
         }
         let mut tel = out.telemetry;
         tel.header.publish_ns = now_ns();
@@ -260,43 +282,11 @@ impl<S: Service> ControllerNode<S> {
         }
     }
 
-    /// Reads run control (stop requests). Allocation-free.
-    pub fn poll_control(&mut self) {
-        while let Ok(Some(s)) = self.control_sub.receive() {
-            let m = *s.payload();
-            if self.control.accept(&m).is_ok() && m.stop_requested() {
-                self.stop_requested = true;
-            }
-        }
-    }
-
-    /// Publishes the health message (about once per second). Allocation-free.
-    pub fn publish_health(
-        &mut self,
-        counters: &MonitorCounters,
-        lateness: (u64, u64, u64),
-        faults: u64,
-        mode: u8,
-    ) {
+    /// Sequence gaps and refused messages over the sensor topics (health message).
+    pub fn input_faults(&self) -> (u64, u64) {
         let gaps = self.imu.seq.gaps + self.gps.seq.gaps + self.measured.seq.gaps;
         let rejected = self.imu.rejected + self.gps.rejected + self.measured.rejected;
-        let h = health(
-            self.run_id,
-            self.health_seq,
-            now_ns(),
-            ProcessKind::Controller,
-            self.instance,
-            counters,
-            lateness,
-            gaps,
-            rejected,
-            faults,
-            mode,
-        );
-        self.health_seq += 1;
-        if self.health_pub.send_copy(h).is_err() {
-            self.send_errors += 1;
-        }
+        (gaps, rejected)
     }
 
     /// Drain-buffer overflows (messages dropped because more arrived than a buffer holds).
@@ -304,12 +294,11 @@ impl<S: Service> ControllerNode<S> {
         self.imu_buf.overflow + self.gps_buf.overflow + self.meas_buf.overflow
     }
 
-    pub fn topic_stats(&self) -> [(Topic, TopicStats); 4] {
+    pub fn topic_stats(&self) -> [(Topic, TopicStats); 3] {
         [
             (Topic::Imu, TopicStats::of(&self.imu)),
             (Topic::Gps, TopicStats::of(&self.gps)),
             (Topic::Measured, TopicStats::of(&self.measured)),
-            (Topic::Control, TopicStats::of(&self.control)),
         ]
     }
 }

@@ -21,7 +21,6 @@ use control_core::failsafe::{Failsafe, FailsafeConfig, FailsafePhase, FailsafeSe
 use control_core::model::VehicleParams;
 pub use control_core::setpoint::SetpointChange;
 use control_core::stall::StallLedger;
-use control_core::{AdrcController, FlController};
 use msgs::{
     ControllerMode, ControllerTelemetry, FailsafeReason, GpsSample, Header, ImuSample,
     MotorCommand, MotorMode, StateMeasurement,
@@ -338,10 +337,7 @@ impl ControllerTask {
             .controller
             .design(&cfg.vehicle, "controller")?
             .resolve_eso(on_estimates);
-        let ctrl: Box<dyn Controller> = match kind {
-            ControllerKind::Adrc => Box::new(AdrcController::new(&design)?),
-            ControllerKind::Fl => Box::new(FlController::new(&design)?),
-        };
+        let ctrl = kind.build(&design)?;
         let period_s = design.period;
         let period_ns = (period_s * 1e9).round() as u64;
         let estimator = if on_estimates {

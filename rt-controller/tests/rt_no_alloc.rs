@@ -16,6 +16,7 @@ use rt_runtime::{
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 use std::hint::black_box;
+use std::sync::atomic::{AtomicU64, Ordering};
 
 struct Counting;
 
@@ -267,14 +268,24 @@ fn drain_all<S: msgs::iceoryx2::service::Service, M: msgs::Message>(
 /// recorder receive motor, telemetry and health. After set-up (which fills the `PooledRc`
 /// pool, see `msgs::publisher`) the whole loop makes no allocator call at all: no alloc, no
 /// realloc, no dealloc.
+/// The simulated CLOCK_MONOTONIC of the iceoryx2 test (its samples are stamped on it).
+static SIM_NOW: AtomicU64 = AtomicU64::new(0);
+
+fn sim_now() -> u64 {
+    SIM_NOW.load(Ordering::Relaxed)
+}
+
 #[test]
 fn controller_node_cycle_with_iceoryx2_io_allocates_nothing() {
     use msgs::iceoryx2::prelude::*;
+    use msgs::Topic;
     use msgs::{
         ControllerTelemetry, GpsSample, Header, HealthStats, ImuSample, MotorCommand, RunControl,
         ServiceNames, Transport, GPS_POS_VALID, GPS_VEL_VALID,
     };
     use rt_controller::node::ControllerNode;
+    use rt_controller::task::MeasurementSource;
+    use rt_runtime::shell::{HealthFields, ShellPorts};
     use rt_runtime::Wake;
 
     const P: u64 = 10_000_000;
@@ -284,9 +295,16 @@ fn controller_node_cycle_with_iceoryx2_io_allocates_nothing() {
     let mut task = controller_task(START);
     let node = NodeBuilder::new().create::<Transport>().expect("node");
     let names = ServiceNames::new(&format!("alloc{}", std::process::id())).expect("names");
-    let mut ports = ControllerNode::new(&node, &names, RUN, 0).expect("ports");
+    let mut ports = ControllerNode::new(&node, &names, RUN).expect("ports");
+    // The data-triggered wait reads the test's simulated clock.
+    ports.clock = sim_now;
+    // The shell's ports of every process: run control and health.
+    let mut shell =
+        ShellPorts::new(&node, &names, msgs::ProcessKind::Controller, RUN, 0).expect("shell");
     let imu_pub = msgs::publisher(&msgs::open_service::<_, ImuSample>(&node, &names).expect("svc"))
         .expect("imu pub");
+    let imu_ready = msgs::notifier(&msgs::open_event(&node, &names, Topic::Imu).expect("event"))
+        .expect("imu notifier");
     let gps_pub = msgs::publisher(&msgs::open_service::<_, GpsSample>(&node, &names).expect("svc"))
         .expect("gps pub");
     let ctl_pub =
@@ -338,6 +356,7 @@ fn controller_node_cycle_with_iceoryx2_io_allocates_nothing() {
                 accel: [w, -w, -9.81 + w],
                 mag: [0.5, 0.0, 0.866],
             });
+            let _ = imu_ready.notify();
             n += 1;
             if k.is_multiple_of(100) {
                 let _ = ctl_pub.send_copy(RunControl {
@@ -358,20 +377,38 @@ fn controller_node_cycle_with_iceoryx2_io_allocates_nothing() {
             skipped: 0,
             index: k,
         };
-        // The controller's loop body, as in the process.
+        // The controller's loop body, as in the process: the data-triggered wait (the sample
+        // is there: drained, its notification consumed), the cycle, the verdict.
+        SIM_NOW.store(stamp + 400_000, Ordering::Relaxed);
         let (cy, out) = gated(|| {
+            let arrival = ports.wait_for_input(MeasurementSource::Estimator, stamp + 3_100_000);
+            assert_eq!(arrival.map(|a| a.stamp_ns), Some(stamp));
             let out = ports.compute(&mut task, &wake, 20_000);
             let v = monitor.record(&wake, 20_000, out.input_age_ns);
             task.note_deadline(v.missed);
-            ports.poll_control();
+            shell.poll_control();
             black_box(monitor.lateness_p50_p99_max());
             out
         });
         let (mut pc, ()) = gated(|| ports.publish(&out));
+        if k.is_multiple_of(10) {
+            // A wait with nothing to come: it sleeps in the listener until its deadline.
+            let (w, none) =
+                gated(|| ports.wait_for_input(MeasurementSource::Estimator, sim_now() + 100_000));
+            assert_eq!(none, None);
+            pc.add(w);
+        }
         let mut own = 2;
         if k.is_multiple_of(100) {
             let (h, ()) = gated(|| {
-                ports.publish_health(&monitor.counters(), monitor.lateness_p50_p99_max(), 0, 1)
+                let (seq_gaps, rejected) = ports.input_faults();
+                let fields = HealthFields {
+                    seq_gaps,
+                    rejected,
+                    faults: 0,
+                    mode: 1,
+                };
+                shell.publish_health(&monitor.counters(), monitor.lateness_p50_p99_max(), fields)
             });
             pc.add(h);
             own += 1;
@@ -401,9 +438,10 @@ fn controller_node_cycle_with_iceoryx2_io_allocates_nothing() {
     assert!(c.law_steps >= ITERATIONS as u64, "{c:?}");
     assert!(c.gps_used >= (ITERATIONS / 10) as u64, "{c:?}");
     assert!(ports.imu.seq.received >= ITERATIONS as u64);
-    assert!(ports.control.seq.received >= (ITERATIONS / 100) as u64);
-    assert!(!ports.stop_requested);
+    assert!(shell.control.seq.received >= (ITERATIONS / 100) as u64);
+    assert!(!shell.stop_requested);
     assert_eq!(ports.send_errors, 0);
+    assert_eq!(shell.send_errors, 0);
     assert_eq!(ports.receive_errors, 0);
     // Motor + telemetry every cycle, health every 100th.
     assert_eq!(received, 2 * ITERATIONS as u64 + (ITERATIONS / 100) as u64);

@@ -36,6 +36,15 @@ impl RtLoop {
         F: FnOnce(&Wake) -> Option<u64>,
     {
         let wake = self.timer.wait_next();
+        self.run_woken(wake, body)
+    }
+
+    /// Runs one cycle woken by something else than the timer (a data-triggered wait): the body,
+    /// any injected overrun, and the monitor's accounting, as in [`RtLoop::run_cycle`].
+    pub fn run_woken<F>(&mut self, wake: Wake, body: F) -> (Wake, CycleVerdict)
+    where
+        F: FnOnce(&Wake) -> Option<u64>,
+    {
         let input_age = body(&wake);
         self.injector.after_work(&wake, self.timer.period_ns());
         let exec = now_ns().saturating_sub(wake.woke_ns);

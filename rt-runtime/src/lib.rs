@@ -13,7 +13,9 @@ pub mod monitor;
 pub mod overrun;
 pub mod process;
 pub mod setup;
+pub mod shell;
 pub mod timer;
+pub mod trigger;
 
 pub use config::{RtConfig, RtError, RtItem};
 pub use cycle::RtLoop;
@@ -24,3 +26,4 @@ pub use monitor::{
 pub use overrun::OverrunInjector;
 pub use setup::{apply, apply_with, PrivilegeMode, RtStatus, SIMULATE_EPERM_ENV};
 pub use timer::{now_ns, sleep_until_ns, PeriodicTimer, Wake};
+pub use trigger::{wait_readable, Arrival, DataTrigger, Readiness, TriggerMode};

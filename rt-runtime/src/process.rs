@@ -347,6 +347,8 @@ pub struct ProcessReport<E: Serialize> {
     pub injected_overruns: u64,
     /// Injected cycles the monitor flagged as overruns (must equal `injected_overruns`).
     pub injected_flagged: u64,
+    /// Health messages that could not be sent.
+    pub health_send_errors: u64,
     pub topics: std::collections::BTreeMap<String, TopicStats>,
     pub extra: E,
 }

@@ -343,6 +343,33 @@ impl Scenario {
     }
 }
 
+/// What the sensors see of the plant now: its true kinematics (the one hand-over from the
+/// simulator's state to the sensor emulators).
+pub fn true_kinematics(plant: &Plant) -> sensors::TrueKinematics {
+    let s = plant.state();
+    sensors::TrueKinematics {
+        position: dynamics::position(s),
+        velocity: dynamics::velocity(s),
+        acceleration: plant.acceleration(),
+        euler: dynamics::euler(s),
+        rates: dynamics::rates(s),
+    }
+}
+
+/// Plant steps in one `period`, refused (naming `field`) unless a whole number.
+pub fn steps_of(period: f64, step: f64, field: &str) -> Result<usize, ConfigError> {
+    let n = period / step;
+    if (n - n.round()).abs() > 1e-6 || n.round() < 1.0 {
+        return Err(ConfigError::new(
+            field,
+            period,
+            format!("must be a whole number of plant steps ({step} s)"),
+            "period = n * plant.step_s",
+        ));
+    }
+    Ok(n.round() as usize)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

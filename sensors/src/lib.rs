@@ -10,6 +10,7 @@
 pub mod faults;
 pub mod gps;
 pub mod imu;
+pub mod node;
 pub mod noise;
 pub mod profile;
 pub mod stage;

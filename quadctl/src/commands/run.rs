@@ -69,6 +69,11 @@ pub struct RunArgs {
     /// What the plant does with a stale command.
     #[arg(long, default_value = "cut", value_parser = ["cut", "hold", "hover"])]
     pub stale_action: String,
+    /// What starts the controller's and the sensors' cycles: the input's arrival (`data`: the
+    /// controller runs on the IMU sample, the sensors on the true state) or the period boundary
+    /// plus a fixed phase (`time`).
+    #[arg(long, value_enum, default_value_t = rt_runtime::TriggerMode::Data)]
+    pub trigger: rt_runtime::TriggerMode,
     /// Show a progress bar.
     #[arg(long)]
     pub progress: bool,
@@ -122,6 +127,7 @@ pub fn run(a: RunArgs) -> Result<()> {
     o.restart_delay_ms = a.restart_delay_ms;
     o.stale_command_ms = a.stale_command_ms;
     o.stale_action = a.stale_action;
+    o.trigger = a.trigger;
     o.progress = a.progress;
     o.bin_dir = a.bin_dir;
     o.ipc_base = a.ipc_base;

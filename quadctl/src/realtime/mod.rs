@@ -49,6 +49,8 @@ pub struct RunOptions {
     pub stale_command_ms: f64,
     /// `cut`, `hold` or `hover`.
     pub stale_action: String,
+    /// What starts the controller's and the sensors' cycles.
+    pub trigger: rt_runtime::TriggerMode,
     pub progress: bool,
     /// Where the three binaries are; default: next to `quadctl`.
     pub bin_dir: Option<PathBuf>,
@@ -76,6 +78,7 @@ impl RunOptions {
             restart_delay_ms: 200,
             stale_command_ms: 50.0,
             stale_action: "cut".into(),
+            trigger: rt_runtime::TriggerMode::Data,
             progress: false,
             bin_dir: None,
             ipc_base: PathBuf::from(setup::DEFAULT_IPC_BASE),

@@ -317,12 +317,20 @@ fn supervise(
         "--stale-action".into(),
         opts.stale_action.clone().into(),
     ]);
+    let trigger = OsString::from(opts.trigger.name());
     let mut sensor_args = common(below(5), opts.cpu);
-    sensor_args.extend(["--scenario".into(), scenario_path.clone().into()]);
+    sensor_args.extend([
+        "--scenario".into(),
+        scenario_path.clone().into(),
+        "--trigger".into(),
+        trigger.clone(),
+    ]);
     let mut ctrl_args = common(opts.priority, opts.cpu);
     ctrl_args.extend([
         OsString::from("--config"),
         config_path.clone().into(),
+        "--trigger".into(),
+        trigger,
         "--inject-overrun-every".into(),
         opts.inject_overrun_every.to_string().into(),
         "--escalate-after".into(),
@@ -730,14 +738,18 @@ pub fn table(summary: &RunSummary, timing: &Value) -> String {
         }
     }
     let sa = &timing["sensor_to_actuator"];
+    if let Some(t) = sa["trigger"].as_str() {
+        s += &format!("controller and sensors triggered by: {t}\n");
+    }
     for (label, k) in [
         ("sensor→command", "imu_to_command"),
+        ("  of it publish→command", "publish_to_command"),
         ("sensor→plant", "imu_to_plant"),
     ] {
         let h = &sa[k];
         if h.is_object() {
             s += &format!(
-                "{label:<14} latency p50/p99/p99.9/max µs {}/{}/{}/{}\n",
+                "{label:<23} latency p50/p99/p99.9/max µs {}/{}/{}/{}\n",
                 us(&h["p50_ns"]),
                 us(&h["p99_ns"]),
                 us(&h["p999_ns"]),

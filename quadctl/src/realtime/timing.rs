@@ -190,9 +190,16 @@ pub fn sensor_to_actuator(processes: &serde_json::Map<String, Value>) -> Value {
     };
     json!({
         "imu_to_command": pick("rt-controller", "imu_to_command"),
+        "publish_to_command": pick("rt-controller", "publish_to_command"),
         "imu_to_plant": pick("plant-sim", "imu_to_plant"),
+        "trigger": processes
+            .get("rt-controller")
+            .and_then(|e| e["extra"].as_array())
+            .and_then(|a| a.iter().find_map(|x| x["trigger"].as_str()))
+            .unwrap_or("unknown"),
         "note": "stamp of the newest sensor sample a command was computed from (the plant \
                  state it was sampled at) to the command leaving the controller, and to its \
-                 receipt by the plant cycle that reads it",
+                 receipt by the plant cycle that reads it; publish_to_command: that sample's \
+                 publication by the sensors to the command leaving the controller",
     })
 }

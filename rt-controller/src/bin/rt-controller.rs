@@ -1,17 +1,14 @@
-//! `rt-controller`: the controller process of real-time mode. A SCHED_FIFO time-triggered
-//! loop at the scenario's control rate (via `rt_runtime::RtLoop`): each cycle drains the IMU/GPS (or
-//! sampled-truth) inbox without blocking, runs the estimator, the control law or the failsafe
-//! (`task::ControllerTask`), and publishes the motor command and the telemetry.
-//!
-//! Started by `quadctl run`, which passes the run's identity and a self-contained controller
-//! configuration (`--config controller.json`). Exit codes: `rt_runtime::process::exit`.
+//! `rt-controller`: the controller process of real-time mode, an adapter between the
+//! runtime's process shell and [`ControllerProcess`]: it reads the configuration the
+//! supervisor wrote, builds the task and its ports, and hands them to the shell's loop.
 
 use clap::Parser;
 use rt_controller::node::ControllerNode;
+use rt_controller::process::ControllerProcess;
 use rt_controller::task::{ControllerTask, ControllerTaskConfig};
-use rt_runtime::process::{self, exit, ChildArgs, ProcessReport, StopFlag};
-use rt_runtime::EscalationAction;
-use std::collections::BTreeMap;
+use rt_runtime::process::{exit, ChildArgs};
+use rt_runtime::shell::{self, Pacing, Process};
+use rt_runtime::TriggerMode;
 use std::path::PathBuf;
 
 const NAME: &str = "rt-controller";
@@ -27,165 +24,50 @@ struct Args {
     /// Controller configuration written by the supervisor (JSON).
     #[arg(long)]
     config: PathBuf,
-    /// Offset of the cycle boundaries after the plant's (µs): the sensors have published by then.
+    /// What starts a cycle: the IMU sample's arrival (`data`) or the period boundary (`time`).
+    #[arg(long, value_enum, default_value_t = TriggerMode::Data)]
+    trigger: TriggerMode,
+    /// Time-triggered: offset of the cycle boundaries after the plant's (µs); the sensors
+    /// have published by then.
     #[arg(long, default_value_t = rt_controller::node::DEFAULT_PHASE_US)]
     phase_us: u64,
-    /// A cycle whose sample is late waits for it up to this long after its start (µs).
+    /// Time-triggered: a cycle whose sample is late waits for it up to this long after its
+    /// start (µs). Data-triggered, a cycle runs without its sample `phase + grace` after the
+    /// sample's boundary: the instant a time-triggered cycle gives up on it, so a missing
+    /// sample trips the stale reaction at the same moment in both modes.
     #[arg(long, default_value_t = 2500)]
     grace_us: u64,
 }
 
 fn main() {
-    std::process::exit(run());
+    std::process::exit(run().unwrap_or_else(|code| code));
 }
 
-fn run() -> i32 {
-    let args = match Args::try_parse() {
-        Ok(a) => a,
-        Err(e) => {
-            let _ = e.print();
-            return if e.use_stderr() {
-                exit::CONFIG
-            } else {
-                exit::OK
-            };
-        }
-    };
-    if let Err(code) = process::prepare_process(&args.child) {
-        return code;
-    }
-    msgs::iceoryx2::prelude::set_log_level(msgs::iceoryx2::prelude::LogLevel::Error);
-    let stop = match StopFlag::install() {
-        Ok(s) => s,
-        Err(e) => {
-            eprintln!("{NAME}: cannot install signal handlers: {e}");
-            return exit::CONFIG;
-        }
-    };
-    let cfg: ControllerTaskConfig = match std::fs::read(&args.config)
+fn run() -> Result<i32, i32> {
+    let started = shell::start::<Args>(NAME, |a| &a.child)?;
+    let (args, c) = (&started.args, &started.args.child);
+    let cfg: ControllerTaskConfig = std::fs::read(&args.config)
         .map_err(|e| e.to_string())
         .and_then(|b| serde_json::from_slice(&b).map_err(|e| e.to_string()))
-    {
-        Ok(c) => c,
-        Err(e) => {
-            eprintln!("{NAME}: config {}: {e}", args.config.display());
-            return exit::CONFIG;
-        }
+        .map_err(|e| {
+            shell::fail(NAME, exit::CONFIG)(format!("config {}: {e}", args.config.display()))
+        })?;
+    let task = ControllerTask::new(cfg, c.run_id, c.start_ns, c.instance > 0)
+        .map_err(shell::fail(NAME, exit::CONFIG))?;
+    let process = Process::join(NAME, msgs::ProcessKind::Controller, c, &started.stop)?;
+    let mut ports = ControllerNode::new(&process.node, process.env.names(), c.run_id)
+        .map_err(process.fail(exit::IPC))?;
+    let (phase_us, grace_us) = match args.trigger {
+        TriggerMode::Time => (args.phase_us, args.grace_us),
+        TriggerMode::Data => (args.phase_us + args.grace_us, 0),
     };
-    let c = &args.child;
-    let mut task = match ControllerTask::new(cfg, c.run_id, c.start_ns, c.instance > 0) {
-        Ok(t) => t,
-        Err(e) => {
-            eprintln!("{NAME}: {e}");
-            return exit::CONFIG;
-        }
+    ports.grace_ns = grace_us * 1_000;
+    let pacing = Pacing {
+        period_ns: task.period_ns(),
+        phase_ns: phase_us * 1_000,
+        trigger: args.trigger,
     };
-    let env = match c.run_env() {
-        Ok(e) => e,
-        Err(e) => {
-            eprintln!("{NAME}: {e}");
-            return exit::CONFIG;
-        }
-    };
-    let node = match env.node(NAME, msgs::Role::Child) {
-        Ok(n) => n,
-        Err(e) => {
-            eprintln!("{NAME}: {e}");
-            return exit::IPC;
-        }
-    };
-    let mut ports = match ControllerNode::new(&node, env.names(), c.run_id, c.instance) {
-        Ok(p) => p,
-        Err(e) => {
-            eprintln!("{NAME}: {e}");
-            return exit::IPC;
-        }
-    };
-    ports.grace_ns = args.grace_us * 1_000;
-    let period_ns = task.period_ns();
-    let mut rt_loop = match c.rt_loop(period_ns, args.phase_us * 1_000) {
-        Ok(l) => l,
-        Err(e) => {
-            eprintln!("{NAME}: {e}");
-            return exit::CONFIG;
-        }
-    };
-    let status = match process::apply_rt(c, NAME) {
-        Ok(s) => s,
-        Err(code) => return code,
-    };
-    let mut imu_to_command = match rt_runtime::monitor::latency_histogram() {
-        Ok(h) => h,
-        Err(e) => {
-            eprintln!("{NAME}: {e}");
-            return exit::CONFIG;
-        }
-    };
-    let health_every = (1_000_000_000 / period_ns).max(1);
-    let mut prev_exec = 0u64;
-    let mut injected_flagged = 0u64;
-    // ---- the RT loop: no allocation, no I/O, no locks from here to its end ----
-    loop {
-        if stop.is_set() || ports.stop_requested {
-            break;
-        }
-        let injected_before = rt_loop.injector.injected();
-        let (wake, verdict) = rt_loop.run_cycle(|w| ports.cycle(&mut task, w, prev_exec));
-        prev_exec = verdict.response_ns.saturating_sub(wake.lateness_ns);
-        if let Some(l) = ports.last_sensor_to_command_ns {
-            imu_to_command.saturating_record(l);
-        }
-        if rt_loop.injector.injected() > injected_before && verdict.overrun {
-            injected_flagged += 1;
-        }
-        task.note_deadline(verdict.missed);
-        if verdict.escalation == Some(EscalationAction::Failsafe) {
-            task.escalate();
-        }
-        ports.poll_control();
-        let counters = rt_loop.monitor.counters();
-        if counters.cycles % health_every == 1 {
-            let mode = if task.failsafe_active() { 4 } else { 1 };
-            ports.publish_health(
-                &counters,
-                rt_loop.monitor.lateness_p50_p99_max(),
-                task.counters.failsafe_entries,
-                mode,
-            );
-        }
-    }
-    // ---- after the loop: reports may allocate ----
-    let mut topics = BTreeMap::new();
-    for (t, s) in ports.topic_stats() {
-        topics.insert(t.suffix().to_string(), s);
-    }
-    let report = ProcessReport {
-        process: NAME.to_string(),
-        instance: c.instance,
-        pid: std::process::id(),
-        rt_status: status,
-        monitor: rt_loop.monitor.snapshot(),
-        injected_overruns: rt_loop.injector.injected(),
-        injected_flagged,
-        topics,
-        extra: serde_json::json!({
-            "controller": task.kind().name(),
-            "sensors": task.config().sensors_profile,
-            "task": task.counters,
-            "failsafe_active_at_end": task.failsafe_active(),
-            "estimator_health": task.estimator().map(|e| e.output(0.0).health),
-            "send_errors": ports.send_errors,
-            "receive_errors": ports.receive_errors,
-            "drain_overflows": ports.drain_overflows(),
-            "grace_polls": ports.grace_polls,
-            // Newest sensor sample's stamp (IMU, or the sampled truth) → motor command sent.
-            "imu_to_command": rt_runtime::monitor::HistogramSummary::of(&imu_to_command),
-        }),
-    };
-    if let Err(e) = process::write_json(&c.report_path(NAME, "report"), &report) {
-        eprintln!("{NAME}: cannot write report: {e}");
-    }
-    drop(ports);
-    drop(node);
-    exit::OK
+    let mut controller =
+        ControllerProcess::new(ports, task, args.trigger).map_err(process.fail(exit::CONFIG))?;
+    Ok(process.run(pacing, &mut controller))
 }

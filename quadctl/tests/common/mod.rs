@@ -1,0 +1,90 @@
+//! Helpers the `quadctl` integration tests share: running the binary, reading its outputs, the
+//! short scenarios and the lock that keeps real-time runs from sharing the two CPUs.
+#![allow(dead_code)] // each test file uses its own subset
+
+use serde_json::Value;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+use std::sync::Mutex;
+
+/// Real-time runs in one test binary take turns: two at once would share the CPUs and the
+/// SCHED_FIFO priorities.
+static SERIAL: Mutex<()> = Mutex::new(());
+
+pub fn serial() -> std::sync::MutexGuard<'static, ()> {
+    SERIAL.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// The `quadctl` binary, its siblings (which `quadctl run` starts) checked to be there.
+pub fn quadctl_bin() -> PathBuf {
+    let q = PathBuf::from(env!("CARGO_BIN_EXE_quadctl"));
+    let dir = q.parent().expect("bin dir").to_path_buf();
+    for b in ["plant-sim", "sensors", "rt-controller"] {
+        assert!(
+            dir.join(b).is_file(),
+            "the `{b}` binary is missing from {}: build every package first \
+             (`cargo test --workspace --release` or `cargo build --release --workspace`)",
+            dir.display()
+        );
+    }
+    q
+}
+
+/// Runs `quadctl` with `args` to its end.
+pub fn quadctl(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_quadctl"))
+        .args(args)
+        .output()
+        .expect("quadctl runs")
+}
+
+/// Runs `quadctl` (with its siblings) with `args` and extra environment variables.
+pub fn run_with_env(args: &[String], env: &[(&str, &str)]) -> Output {
+    let mut c = Command::new(quadctl_bin());
+    c.args(args);
+    for (k, v) in env {
+        c.env(k, v);
+    }
+    c.output().expect("quadctl runs")
+}
+
+pub fn run(args: &[String]) -> Output {
+    run_with_env(args, &[])
+}
+
+pub fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+/// Exit status, stdout and stderr, for assertion messages and needle searches.
+pub fn text(o: &Output) -> String {
+    format!(
+        "status {:?}\nstdout:\n{}\nstderr:\n{}",
+        o.status,
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    )
+}
+
+pub fn json(path: &Path) -> Value {
+    let bytes = std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    serde_json::from_slice(&bytes).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+}
+
+/// A soak's `soak.json`.
+pub fn soak_report(dir: &Path) -> Value {
+    json(&dir.join("soak.json"))
+}
+
+/// The paper scenario cut to `duration` seconds, written into `dir`.
+pub fn short_scenario(dir: &Path, duration: f64) -> PathBuf {
+    let text = scenario::PAPER_TOML.replacen(
+        "duration_s = 80.0",
+        &format!("duration_s = {duration:.1}"),
+        1,
+    );
+    assert!(text.contains(&format!("duration_s = {duration:.1}")));
+    let p = dir.join(format!("short{duration}.toml"));
+    std::fs::write(&p, text).expect("write scenario");
+    p
+}

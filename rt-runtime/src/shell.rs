@@ -1,0 +1,294 @@
+//! The one process shell of real-time mode. A process is an [`RtTask`] (the Copper lifecycle:
+//! built before the loop, `cycle` alone on the critical path, `report` after it), and
+//! [`run_process`] owns everything around it the three processes share: the command line and
+//! signals ([`start`]), the run's iceoryx2 node, the real-time set-up, the periodic loop with
+//! its deadline monitor, the run's control topic (stop requests), the once-a-second health
+//! message and the report file.
+
+use crate::monitor::{CycleVerdict, MonitorCounters};
+use crate::process::{self, exit, health, ChildArgs, ProcessReport, StopFlag, TopicStats};
+use crate::timer::{now_ns, sleep_until_ns, Wake};
+use crate::trigger::{Arrival, DataTrigger, TriggerMode};
+use msgs::iceoryx2::node::Node;
+use msgs::iceoryx2::port::publisher::Publisher;
+use msgs::iceoryx2::port::subscriber::Subscriber;
+use msgs::iceoryx2::service::Service;
+use msgs::{
+    open_service, publisher, subscriber, HealthStats, Inbox, ProcessKind, RunControl, RunEnv,
+    ServiceError, ServiceNames, Transport,
+};
+use serde::Serialize;
+use std::collections::BTreeMap;
+
+/// What a process reports in its health message besides the loop's counters.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct HealthFields {
+    pub seq_gaps: u64,
+    pub rejected: u64,
+    pub faults: u64,
+    pub mode: u8,
+}
+
+/// A real-time process's work. Only [`RtTask::cycle`] and [`RtTask::after_cycle`] run in the
+/// loop, and with [`RtTask::health`] they must not allocate, lock, log or do I/O.
+pub trait RtTask {
+    /// The process-specific part of the report (`extra`).
+    type Extra: Serialize;
+    /// One cycle at a wake-up of the loop; returns the age (ns) of the newest input it used,
+    /// if it used one. `prev_exec_ns` is the previous cycle's execution time.
+    fn cycle(&mut self, wake: &Wake, prev_exec_ns: u64) -> Option<u64>;
+    /// Data-triggered processes: sleeps until the cycle's input has arrived (returning it) or
+    /// `deadline_ns` (CLOCK_MONOTONIC) has passed (`None`). It may receive the input already;
+    /// the cycle then uses it. Never a spin. The default sleeps to the deadline.
+    fn wait_for_input(&mut self, deadline_ns: u64) -> Option<Arrival> {
+        sleep_until_ns(deadline_ns);
+        None
+    }
+    /// The monitor's verdict on the cycle just run (a controller reacts to deadline misses).
+    fn after_cycle(&mut self, _wake: &Wake, _verdict: &CycleVerdict) {}
+    /// What the health message carries besides the loop's counters.
+    fn health(&self) -> HealthFields;
+    /// After the loop: the subscribed topics' accounting and the `extra` report.
+    fn report(&mut self) -> (BTreeMap<String, TopicStats>, Self::Extra);
+}
+
+/// The ports every process has: the run's control topic and its health topic.
+pub struct ShellPorts<S: Service> {
+    run_id: u64,
+    instance: u64,
+    kind: ProcessKind,
+    control_sub: Subscriber<S, RunControl, ()>,
+    health_pub: Publisher<S, HealthStats, ()>,
+    pub control: Inbox<RunControl>,
+    health_seq: u64,
+    pub stop_requested: bool,
+    pub send_errors: u64,
+}
+
+impl<S: Service> ShellPorts<S> {
+    pub fn new(
+        node: &Node<S>,
+        names: &ServiceNames,
+        kind: ProcessKind,
+        run_id: u64,
+        instance: u64,
+    ) -> Result<Self, ServiceError> {
+        Ok(Self {
+            run_id,
+            instance,
+            kind,
+            control_sub: subscriber(&open_service::<S, RunControl>(node, names)?)?,
+            health_pub: publisher(&open_service::<S, HealthStats>(node, names)?)?,
+            control: Inbox::new(run_id),
+            health_seq: 0,
+            stop_requested: false,
+            send_errors: 0,
+        })
+    }
+
+    /// Reads run control (stop requests). Allocation-free.
+    pub fn poll_control(&mut self) {
+        while let Ok(Some(s)) = self.control_sub.receive() {
+            let m = *s.payload();
+            if self.control.accept(&m).is_ok() && m.stop_requested() {
+                self.stop_requested = true;
+            }
+        }
+    }
+
+    /// Publishes the health message. Allocation-free.
+    pub fn publish_health(
+        &mut self,
+        counters: &MonitorCounters,
+        lateness: (u64, u64, u64),
+        f: HealthFields,
+    ) {
+        let h = health(
+            self.run_id,
+            self.health_seq,
+            now_ns(),
+            self.kind,
+            self.instance,
+            counters,
+            lateness,
+            f.seq_gaps,
+            f.rejected,
+            f.faults,
+            f.mode,
+        );
+        self.health_seq += 1;
+        if self.health_pub.send_copy(h).is_err() {
+            self.send_errors += 1;
+        }
+    }
+}
+
+/// A started process: its parsed arguments and the stop flag of SIGINT/SIGTERM.
+pub struct Started<A> {
+    pub args: A,
+    pub stop: StopFlag,
+}
+
+/// Parses the command line and prepares the process (owner-only files, SIGTERM when the
+/// supervisor dies, quiet iceoryx2, signal handlers). `Err` is the exit code (`--help` is 0).
+pub fn start<A: clap::Parser>(
+    name: &str,
+    child: impl Fn(&A) -> &ChildArgs,
+) -> Result<Started<A>, i32> {
+    let args = match A::try_parse() {
+        Ok(a) => a,
+        Err(e) => {
+            let _ = e.print();
+            return Err(if e.use_stderr() {
+                exit::CONFIG
+            } else {
+                exit::OK
+            });
+        }
+    };
+    process::prepare_process(child(&args))?;
+    msgs::iceoryx2::prelude::set_log_level(msgs::iceoryx2::prelude::LogLevel::Error);
+    let stop = StopFlag::install().map_err(|e| {
+        eprintln!("{name}: cannot install signal handlers: {e}");
+        exit::CONFIG
+    })?;
+    Ok(Started { args, stop })
+}
+
+/// A process joined to its run: its identity, arguments, stop flag, the run's environment and
+/// its iceoryx2 node. Built before the loop; [`Process::run`] runs the loop.
+pub struct Process<'a> {
+    pub name: &'static str,
+    pub kind: ProcessKind,
+    pub child: &'a ChildArgs,
+    pub stop: &'a StopFlag,
+    pub env: RunEnv,
+    pub node: Node<Transport>,
+}
+
+/// Prints a set-up error and returns its exit code (for `map_err` in the adapters).
+pub fn fail<E: std::fmt::Display>(name: &str, code: i32) -> impl Fn(E) -> i32 + '_ {
+    move |e| {
+        eprintln!("{name}: {e}");
+        code
+    }
+}
+
+/// How the loop paces the process.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Pacing {
+    pub period_ns: u64,
+    /// Time-triggered: offset of the boundaries after the run's start instant. Data-triggered:
+    /// how long after its boundary an input may arrive before the cycle runs without it.
+    pub phase_ns: u64,
+    pub trigger: TriggerMode,
+}
+
+impl<'a> Process<'a> {
+    /// Joins the run the supervisor described on the command line (exit code on failure).
+    pub fn join(
+        name: &'static str,
+        kind: ProcessKind,
+        child: &'a ChildArgs,
+        stop: &'a StopFlag,
+    ) -> Result<Self, i32> {
+        let env = child.run_env().map_err(fail(name, exit::CONFIG))?;
+        let node = env
+            .node(name, msgs::Role::Child)
+            .map_err(fail(name, exit::IPC))?;
+        Ok(Self {
+            name,
+            kind,
+            child,
+            stop,
+            env,
+            node,
+        })
+    }
+
+    /// Prints a set-up error of this process and returns its exit code.
+    pub fn fail<E: std::fmt::Display>(&self, code: i32) -> impl Fn(E) -> i32 + '_ {
+        fail(self.name, code)
+    }
+
+    /// Runs `task` to the end of the run: real-time set-up, the loop (cycle, verdict, control
+    /// topic, health once a second) until SIGINT/SIGTERM or the run's stop request, then the
+    /// report. Returns the exit code.
+    pub fn run<T: RtTask>(&self, pacing: Pacing, task: &mut T) -> i32 {
+        let (name, c) = (self.name, self.child);
+        let ports = ShellPorts::new(
+            &self.node,
+            self.env.names(),
+            self.kind,
+            c.run_id,
+            c.instance,
+        );
+        let mut ports = match ports {
+            Ok(p) => p,
+            Err(e) => return fail(name, exit::IPC)(e),
+        };
+        // Time-triggered, the timer's boundaries carry the phase; data-triggered, the phase is
+        // the deadline margin after the input's boundary.
+        let timer_phase = match pacing.trigger {
+            TriggerMode::Time => pacing.phase_ns,
+            TriggerMode::Data => 0,
+        };
+        let mut rt_loop = match c.rt_loop(pacing.period_ns, timer_phase) {
+            Ok(l) => l,
+            Err(e) => return fail(name, exit::CONFIG)(e),
+        };
+        let mut data = match DataTrigger::new(c.start_ns, pacing.period_ns, pacing.phase_ns) {
+            Ok(d) => d,
+            Err(e) => return fail(name, exit::CONFIG)(e),
+        };
+        let status = match process::apply_rt(c, name) {
+            Ok(s) => s,
+            Err(code) => return code,
+        };
+        let health_every = (1_000_000_000 / pacing.period_ns).max(1);
+        let mut prev_exec = 0u64;
+        let mut injected_flagged = 0u64;
+        // ---- the RT loop: no allocation, no I/O, no locks from here to its end ----
+        while !(self.stop.is_set() || ports.stop_requested) {
+            let injected_before = rt_loop.injector.injected();
+            let (wake, verdict) = match pacing.trigger {
+                TriggerMode::Time => rt_loop.run_cycle(|w| task.cycle(w, prev_exec)),
+                TriggerMode::Data => {
+                    let arrival = task.wait_for_input(data.deadline_ns());
+                    let wake = data.wake(arrival, now_ns());
+                    rt_loop.run_woken(wake, |w| task.cycle(w, prev_exec))
+                }
+            };
+            prev_exec = verdict.response_ns.saturating_sub(wake.lateness_ns);
+            if rt_loop.injector.injected() > injected_before && verdict.overrun {
+                injected_flagged += 1;
+            }
+            task.after_cycle(&wake, &verdict);
+            ports.poll_control();
+            let counters = rt_loop.monitor.counters();
+            if counters.cycles % health_every == 1 {
+                let lateness = rt_loop.monitor.lateness_p50_p99_max();
+                ports.publish_health(&counters, lateness, task.health());
+            }
+        }
+        // ---- after the loop: reports may allocate ----
+        let (mut topics, extra) = task.report();
+        topics.insert("control".to_string(), TopicStats::of(&ports.control));
+        let report = ProcessReport {
+            process: name.to_string(),
+            instance: c.instance,
+            pid: std::process::id(),
+            rt_status: status,
+            monitor: rt_loop.monitor.snapshot(),
+            injected_overruns: rt_loop.injector.injected(),
+            injected_flagged,
+            health_send_errors: ports.send_errors,
+            topics,
+            extra,
+        };
+        if let Err(e) = process::write_json(&c.report_path(name, "report"), &report) {
+            eprintln!("{name}: cannot write report: {e}");
+        }
+        exit::OK
+    }
+}

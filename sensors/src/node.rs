@@ -1,0 +1,252 @@
+//! The sensors process as an [`RtTask`] of the runtime's process shell: every true state the
+//! plant published passes the one [`SensorStage`], and what it emits is published as the
+//! `msgs` messages of [`crate::wire`].
+
+use crate::stage::{SensorEvent, SensorStage};
+use crate::truth::TrueKinematics;
+use crate::wire;
+use msgs::iceoryx2::node::Node;
+use msgs::iceoryx2::port::listener::Listener;
+use msgs::iceoryx2::port::notifier::Notifier;
+use msgs::iceoryx2::port::publisher::Publisher;
+use msgs::iceoryx2::port::subscriber::Subscriber;
+use msgs::iceoryx2::prelude::FileDescriptorBased;
+use msgs::{
+    drain_into, listener, notifier, open_event, open_service, publisher, subscriber, Drained,
+    GpsSample, ImuSample, Inbox, ServiceError, ServiceNames, StateMeasurement, Topic, Transport,
+    TruthState,
+};
+use nalgebra::Vector3;
+use rt_runtime::process::TopicStats;
+use rt_runtime::shell::{HealthFields, RtTask};
+use rt_runtime::{now_ns, sleep_until_ns, wait_readable, Arrival, Readiness, Wake};
+use serde::Serialize;
+use std::collections::BTreeMap;
+
+/// The sensors' part of the process report.
+#[derive(Debug, Default, Serialize)]
+pub struct SensorsExtra {
+    pub profile: String,
+    pub imu_published: u64,
+    pub gps_published: u64,
+    /// Samples a scheduled sensor fault altered or dropped.
+    pub imu_faulted: u64,
+    pub gps_faulted: u64,
+    pub measured_published: u64,
+    pub gps_produced: u64,
+    pub gps_dropped: u64,
+    pub gps_outage_skipped: u64,
+    /// GPS samples discarded when a restarted process fast-forwarded its emulator.
+    pub gps_fast_forwarded: u64,
+    /// Delayed fixes dropped because the hold-back queue was full.
+    pub gps_delay_overflow: u64,
+    pub send_errors: u64,
+    pub receive_errors: u64,
+    /// Failed waits on the truth event (data-triggered).
+    pub wait_errors: u64,
+}
+
+/// True states one cycle can take (the truth topic's subscriber buffer).
+const TRUTH_CAP: usize = 256;
+
+pub struct SensorsNode {
+    stage: SensorStage,
+    truth_sub: Subscriber<Transport, TruthState, ()>,
+    truth_listener: Listener<Transport>,
+    /// The true states received and not yet sampled.
+    pending: Drained<TruthState, TRUTH_CAP>,
+    /// Wake the data-triggered controller: after an IMU sample, after a sampled-truth one.
+    imu_ready: Notifier<Transport>,
+    measured_ready: Notifier<Transport>,
+    imu_pub: Publisher<Transport, ImuSample, ()>,
+    gps_pub: Publisher<Transport, GpsSample, ()>,
+    meas_pub: Publisher<Transport, StateMeasurement, ()>,
+    truth: Inbox<TruthState>,
+    run_id: u64,
+    start_ns: u64,
+    plant_step_s: f64,
+    seq: [u64; 3],
+    first: bool,
+    x: SensorsExtra,
+}
+
+fn kinematics(m: &TruthState) -> TrueKinematics {
+    TrueKinematics {
+        position: Vector3::from(m.position()),
+        velocity: Vector3::from(m.velocity()),
+        acceleration: Vector3::from(m.accel_ned),
+        euler: Vector3::from(m.euler()),
+        rates: Vector3::from(m.rates()),
+    }
+}
+
+impl SensorsNode {
+    pub fn new(
+        node: &Node<Transport>,
+        names: &ServiceNames,
+        run_id: u64,
+        start_ns: u64,
+        plant_step_s: f64,
+        profile: &str,
+        stage: SensorStage,
+    ) -> Result<Self, ServiceError> {
+        Ok(Self {
+            stage,
+            truth_sub: subscriber(&open_service::<_, TruthState>(node, names)?)?,
+            truth_listener: listener(&open_event(node, names, Topic::Truth)?)?,
+            pending: Drained::default(),
+            imu_ready: notifier(&open_event(node, names, Topic::Imu)?)?,
+            measured_ready: notifier(&open_event(node, names, Topic::Measured)?)?,
+            imu_pub: publisher(&open_service::<_, ImuSample>(node, names)?)?,
+            gps_pub: publisher(&open_service::<_, GpsSample>(node, names)?)?,
+            meas_pub: publisher(&open_service::<_, StateMeasurement>(node, names)?)?,
+            truth: Inbox::new(run_id),
+            run_id,
+            start_ns,
+            plant_step_s,
+            seq: [0; 3],
+            first: true,
+            x: SensorsExtra {
+                profile: profile.to_string(),
+                ..SensorsExtra::default()
+            },
+        })
+    }
+
+    /// One true state through the stage, its samples published and their readers woken.
+    fn sample(&mut self, m: &TruthState) {
+        let k = (m.t / self.plant_step_s).round() as u64;
+        let kin = kinematics(m);
+        if self.first {
+            // A restarted process: skip the fixes of the time it missed instead of delivering
+            // them all at once.
+            self.x.gps_fast_forwarded += self.stage.fast_forward(m.t, &kin);
+            self.first = false;
+        }
+        let (run_id, start_ns, stamp) = (self.run_id, self.start_ns, m.header.stamp_ns);
+        let Self {
+            stage,
+            imu_pub,
+            gps_pub,
+            meas_pub,
+            imu_ready,
+            measured_ready,
+            seq,
+            x,
+            ..
+        } = self;
+        stage.step(k, m.t, &kin, |event| {
+            let sent = match event {
+                SensorEvent::Measured(s) => {
+                    let msg = wire::measured(run_id, seq[2], stamp, now_ns(), &s);
+                    seq[2] += 1;
+                    let sent = meas_pub.send_copy(msg).map(|_| x.measured_published += 1);
+                    sent.is_ok() && measured_ready.notify().is_ok()
+                }
+                SensorEvent::Gps(r) => {
+                    let msg = wire::gps(run_id, seq[1], start_ns, now_ns(), &r);
+                    seq[1] += 1;
+                    gps_pub.send_copy(msg).map(|_| x.gps_published += 1).is_ok()
+                }
+                SensorEvent::Imu(s) => {
+                    let msg = wire::imu(run_id, seq[0], stamp, now_ns(), &s);
+                    seq[0] += 1;
+                    let sent = imu_pub.send_copy(msg).map(|_| x.imu_published += 1);
+                    sent.is_ok() && imu_ready.notify().is_ok()
+                }
+            };
+            if !sent {
+                x.send_errors += 1;
+            }
+        });
+        let c = self.stage.counters();
+        self.x.imu_faulted = c.imu_faulted;
+        self.x.gps_faulted = c.gps_faulted;
+    }
+}
+
+impl SensorsNode {
+    /// Drains the truth topic into `pending` (validated; stale states refused).
+    fn receive(&mut self, now_ns: u64) {
+        if !drain_into(
+            &self.truth_sub,
+            &mut self.truth,
+            &mut self.pending,
+            now_ns,
+            1_000_000_000,
+        ) {
+            self.x.receive_errors += 1;
+        }
+    }
+}
+
+impl RtTask for SensorsNode {
+    type Extra = SensorsExtra;
+
+    fn wait_for_input(&mut self, mut deadline_ns: u64) -> Option<Arrival> {
+        loop {
+            let now = now_ns();
+            self.receive(now);
+            if let Some(m) = self.pending.as_slice().last() {
+                // Notifications of what was just drained would only wake the next wait.
+                let _ = self.truth_listener.try_wait(|_| {});
+                return Some(Arrival {
+                    stamp_ns: m.header.stamp_ns,
+                    publish_ns: m.header.publish_ns,
+                });
+            }
+            if now >= deadline_ns {
+                return None;
+            }
+            // SAFETY: the listener's own descriptor, alive as long as the listener.
+            let fd = unsafe { self.truth_listener.file_descriptor().native_handle() };
+            match wait_readable(fd, deadline_ns - now) {
+                // Woken: consume the notifications, drain and look again (a notification of a
+                // sample drained before wakes too).
+                Readiness::Readable => {
+                    let _ = self.truth_listener.try_wait(|_| {});
+                }
+                // The deadline passed: one last look, then the cycle runs without it.
+                Readiness::TimedOut => deadline_ns = 0,
+                Readiness::Failed => {
+                    // A broken event channel must not turn into a spin: wait out the deadline.
+                    self.x.wait_errors += 1;
+                    sleep_until_ns(deadline_ns);
+                    deadline_ns = 0;
+                }
+            }
+        }
+    }
+
+    fn cycle(&mut self, w: &Wake, _prev_exec_ns: u64) -> Option<u64> {
+        self.receive(w.woke_ns);
+        let newest = self.pending.as_slice().last().map(|m| m.header.stamp_ns);
+        for i in 0..self.pending.as_slice().len() {
+            let m = self.pending.as_slice()[i];
+            self.sample(&m);
+        }
+        self.pending.clear();
+        newest.map(|s| w.woke_ns.saturating_sub(s))
+    }
+
+    fn health(&self) -> HealthFields {
+        HealthFields {
+            seq_gaps: self.truth.seq.gaps,
+            rejected: self.truth.rejected,
+            faults: self.truth.seq.gaps,
+            mode: 0,
+        }
+    }
+
+    fn report(&mut self) -> (BTreeMap<String, TopicStats>, SensorsExtra) {
+        let c = self.stage.counters();
+        let mut x = std::mem::take(&mut self.x);
+        x.gps_produced = c.gps_produced;
+        x.gps_dropped = c.gps_dropped;
+        x.gps_outage_skipped = c.gps_outage_skipped;
+        x.gps_delay_overflow = c.gps_delay_overflow;
+        let mut topics = BTreeMap::new();
+        topics.insert("truth".to_string(), TopicStats::of(&self.truth));
+        (topics, x)
+    }
+}
