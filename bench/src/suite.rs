@@ -690,7 +690,9 @@ impl Ctx<'_> {
             "--priority".to_string(),
             self.cfg.priority.to_string(),
             "--ipc-base".to_string(),
-            self.scratch.dir.join("run-ipc").display().to_string(),
+            // Short: iceoryx2's event sockets live under it, and a Unix socket path has at
+            // most 107 bytes (`msgs::max_root_len`).
+            format!("/tmp/qb-{}", std::process::id()),
         ];
         if let Some(c) = self.place.measure_cpu {
             args.push("--cpu".into());
@@ -704,6 +706,7 @@ impl Ctx<'_> {
         let result = ChildProc::spawn("quadctl run", &quadctl, &args).and_then(|mut c| {
             c.wait(Duration::from_secs_f64(self.plan.run_s) + Duration::from_secs(90))
         });
+        let _ = std::fs::remove_dir_all(format!("/tmp/qb-{}", std::process::id()));
         let fail = |why: String| {
             let mut r = SensorToActuator::pending(&format!("`quadctl run` failed: {why}"));
             r.command = Some(shown.clone());

@@ -17,6 +17,7 @@ pub mod estimator;
 pub mod extension;
 pub mod failsafe;
 pub mod fl;
+pub mod flight_mode;
 pub mod model;
 pub mod poles;
 pub mod reference;

@@ -27,7 +27,7 @@ pub use messages::{
     GPS_VEL_VALID,
 };
 pub use names::{NameError, ServiceNames, Topic};
-pub use runenv::{cleanup_dead_nodes, Role, RunEnv, RunEnvError};
+pub use runenv::{cleanup_dead_nodes, max_root_len, Role, RunEnv, RunEnvError};
 pub use seq::{SeqEvent, SeqTracker};
 pub use service::{
     listener, notifier, open_event, open_service, publisher, subscriber, Qos, ServiceError,

@@ -16,6 +16,15 @@ use iceoryx2::prelude::*;
 use std::path::{Path, PathBuf};
 use thiserror::Error;
 
+/// Longest path a Unix socket can have (`sun_path` less its terminating NUL).
+pub const SOCKET_PATH_MAX: usize = 107;
+
+/// Longest root a run with `prefix` can have: iceoryx2's event sockets are
+/// `<root>/<prefix>_<id>.event` with an id of up to 39 digits (a u128).
+pub fn max_root_len(prefix: &str) -> usize {
+    SOCKET_PATH_MAX.saturating_sub(1 + prefix.len() + 1 + 39 + ".event".len())
+}
+
 /// Where POSIX shared memory lives on Linux.
 pub const SHM_DIR: &str = "/dev/shm";
 
@@ -23,8 +32,14 @@ pub const SHM_DIR: &str = "/dev/shm";
 pub enum RunEnvError {
     #[error(transparent)]
     Name(#[from] NameError),
-    #[error("ipc root {path:?}: {reason} (allowed: an absolute UTF-8 path of at most 200 bytes)")]
-    Root { path: String, reason: String },
+    #[error(
+        "ipc root {path:?}: {reason} (allowed: an absolute UTF-8 path of at most {max} bytes)"
+    )]
+    Root {
+        path: String,
+        reason: String,
+        max: usize,
+    },
     #[error("iceoryx2 node {name:?}: {detail}")]
     Node { name: String, detail: String },
 }
@@ -49,16 +64,25 @@ impl RunEnv {
     pub fn new(run_id: u64, prefix: &str, root: &Path) -> Result<Self, RunEnvError> {
         let names = ServiceNames::new(prefix)?;
         let shown = root.display().to_string();
+        let max = max_root_len(prefix);
         let bad = |reason: &str| RunEnvError::Root {
             path: shown.clone(),
             reason: reason.to_string(),
+            max,
         };
         if !root.is_absolute() {
             return Err(bad("not absolute"));
         }
         match root.to_str() {
             None => return Err(bad("not UTF-8")),
-            Some(s) if s.len() > 200 => return Err(bad("too long")),
+            Some(s) if s.len() > max => {
+                return Err(bad(&format!(
+                    "{} bytes long: the event sockets under it would exceed the {} bytes of a \
+                     Unix socket path",
+                    s.len(),
+                    SOCKET_PATH_MAX
+                )))
+            }
             Some(_) => {}
         }
         Ok(Self {
@@ -100,12 +124,14 @@ impl RunEnv {
             iceoryx2::prelude::Path::new(root.as_bytes()).map_err(|e| RunEnvError::Root {
                 path: root.clone(),
                 reason: format!("{e:?}"),
+                max: max_root_len(self.names.prefix()),
             })?;
         c.global.set_root_path(&path);
         c.global.prefix =
             FileName::new(self.file_prefix().as_bytes()).map_err(|e| RunEnvError::Root {
                 path: root.clone(),
                 reason: format!("file prefix: {e:?}"),
+                max: max_root_len(self.names.prefix()),
             })?;
         let supervisor = role == Role::Supervisor;
         c.global.node.cleanup_dead_nodes_on_creation = supervisor;
@@ -246,5 +272,23 @@ mod tests {
         assert!(s.global.node.cleanup_dead_nodes_on_creation);
         assert!(RunEnv::new(7, "quad", Path::new("relative")).is_err());
         assert!(RunEnv::new(7, "a/b", Path::new("/tmp")).is_err());
+    }
+
+    #[test]
+    fn a_root_too_long_for_the_event_sockets_is_refused_by_name() {
+        let prefix = "quad0123456789abcdef";
+        let max = max_root_len(prefix);
+        let ok = format!("/tmp/{}", "r".repeat(max - 5));
+        assert!(RunEnv::new(7, prefix, Path::new(&ok)).is_ok());
+        let long = format!("{ok}x");
+        let e = RunEnv::new(7, prefix, Path::new(&long)).expect_err("too long");
+        let msg = e.to_string();
+        assert!(
+            msg.contains(&long) && msg.contains(&format!("at most {max} bytes")),
+            "{msg}"
+        );
+        // The longest socket under the longest root fits in a Unix socket path.
+        let socket = format!("{ok}/{prefix}_{}.event", u128::MAX);
+        assert!(socket.len() <= SOCKET_PATH_MAX, "{} bytes", socket.len());
     }
 }

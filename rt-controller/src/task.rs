@@ -18,6 +18,7 @@ use control_core::controller::{
 use control_core::estimator::config::GpsNoise;
 use control_core::estimator::{Estimator, EstimatorConfig, GpsReading, ImuReading, RejectCounts};
 use control_core::failsafe::{Failsafe, FailsafeConfig, FailsafePhase, FailsafeSensing};
+use control_core::flight_mode::{Action, FailsafeCause, FlightMode, Inputs, Means};
 use control_core::model::VehicleParams;
 pub use control_core::setpoint::SetpointChange;
 use control_core::stall::StallLedger;
@@ -269,6 +270,16 @@ pub struct TaskCounters {
     pub measurements_used: u64,
 }
 
+/// The wire form of a failsafe cause (telemetry).
+fn failsafe_reason(cause: Option<FailsafeCause>) -> FailsafeReason {
+    match cause {
+        None => FailsafeReason::None,
+        Some(FailsafeCause::ImuStale) => FailsafeReason::ImuStale,
+        Some(FailsafeCause::GpsInvalid) => FailsafeReason::GpsInvalid,
+        Some(FailsafeCause::DeadlineEscalation) => FailsafeReason::DeadlineEscalation,
+    }
+}
+
 pub struct ControllerTask {
     cfg: ControllerTaskConfig,
     kind: ControllerKind,
@@ -293,20 +304,14 @@ pub struct ControllerTask {
     newest_good_gps: Option<GpsSample>,
     newest_measured: Option<StateMeasurement>,
     last_good: Option<Measurement>,
-    reason: FailsafeReason,
-    fresh_streak: u32,
-    /// Cycles of the current failsafe, and whether its descent law has flown the vehicle.
-    failsafe_cycles_now: u64,
-    descended: bool,
+    /// Normal flight or a failsafe, its cause, and whether its descent law has flown.
+    mode: FlightMode,
     escalated: bool,
     clean_cycles: u32,
     last_out: Option<ControlOutput>,
     /// The set-point the law holds while the position is lost (the estimate where it was lost,
     /// the mission's heading then).
     position_hold: Option<Vector4<f64>>,
-    /// The failsafe in progress suspends the mission: the law holds position (GPS lost, or a
-    /// deadline escalation: the machine is late, the state is still good).
-    hold_wanted: bool,
     /// Low-passed torque inputs (u2, u3, u4) of the law's applied commands: the failsafe's
     /// feed-forward (`FailsafeSensing::trim_torque`).
     trim_torque: Vector3<f64>,
@@ -370,15 +375,14 @@ impl ControllerTask {
             newest_good_gps: None,
             newest_measured: None,
             last_good: None,
-            reason: FailsafeReason::None,
-            fresh_streak: 0,
-            failsafe_cycles_now: 0,
-            descended: false,
+            mode: FlightMode::new(
+                cfg.recovery_cycles,
+                (cfg.failsafe_hold_s / period_s).round() as u64,
+            ),
             escalated: false,
             clean_cycles: 0,
             last_out: None,
             position_hold: None,
-            hold_wanted: false,
             trim_torque: Vector3::zeros(),
             next_instant: 0,
             last_step: None,
@@ -673,7 +677,7 @@ impl ControllerTask {
         let Some(m) = measurement else {
             return;
         };
-        let setpoint = if valid && !self.hold_wanted {
+        let setpoint = if valid && !self.mode.holds_position() {
             self.position_hold = None;
             self.cfg.setpoint_at(t)
         } else if self.started && self.may_hold_position(time_since_gps) {
@@ -710,8 +714,13 @@ impl ControllerTask {
     /// The law may hold the position (on dead reckoning when the GPS is lost): within the hold
     /// time after the GPS timeout, and not after the descent law has flown the vehicle.
     fn may_hold_position(&self, time_since_gps: f64) -> bool {
+        !self.mode.descended() && self.position_hold_time_left(time_since_gps)
+    }
+
+    /// A position hold is configured and the GPS has been lost for less than its timeout plus
+    /// the hold time.
+    fn position_hold_time_left(&self, time_since_gps: f64) -> bool {
         self.cfg.position_hold_s > 0.0
-            && !self.descended
             && time_since_gps <= self.cfg.estimator.gps_timeout_s + self.cfg.position_hold_s
     }
 
@@ -842,72 +851,48 @@ impl ControllerTask {
         let startup = !self.started
             && self.newest_input_ns.is_none()
             && (self.cycles_without_input as f64) <= self.cfg.stale_periods;
-        let wanted = if startup {
-            FailsafeReason::None
-        } else if !fresh {
-            FailsafeReason::ImuStale
-        } else if !position_valid {
-            FailsafeReason::GpsInvalid
-        } else if self.escalated {
-            FailsafeReason::DeadlineEscalation
-        } else {
-            FailsafeReason::None
-        };
-        if wanted != FailsafeReason::None && !self.failsafe.is_active() {
+        // After a descent the law starts over from the measured state: only within an
+        // envelope it can take over from (a restart on a tumbling vehicle commanded ±30 N);
+        // meanwhile the descent law levels it.
+        let recoverable_attitude = measurement.is_some_and(|m| {
+            m.euler[0].abs() < RECOVERY_TILT_RAD
+                && m.euler[1].abs() < RECOVERY_TILT_RAD
+                && m.rates.norm() < RECOVERY_RATE_RADPS
+        });
+        let transition = self.mode.transition(&Inputs {
+            starting: startup,
+            fresh,
+            position_valid,
+            escalated: self.escalated,
+            recoverable_attitude,
+        });
+        if let Some(cause) = transition.engaged {
             let (z, w) = self
                 .last_good
                 .map_or((self.cfg.initial_position[2], 0.0), |m| {
                     (m.position[2], m.velocity[2])
                 });
             self.failsafe.engage(z, w);
-            self.reason = wanted;
-            self.hold_wanted = matches!(
-                wanted,
-                FailsafeReason::GpsInvalid | FailsafeReason::DeadlineEscalation
-            );
-            self.fresh_streak = 0;
-            self.failsafe_cycles_now = 0;
-            self.descended = false;
             self.counters.failsafe_entries += 1;
-            match wanted {
-                FailsafeReason::ImuStale => self.counters.entries_imu_stale += 1,
-                FailsafeReason::GpsInvalid => self.counters.entries_gps_invalid += 1,
-                _ => self.counters.entries_deadline += 1,
+            match cause {
+                FailsafeCause::ImuStale => self.counters.entries_imu_stale += 1,
+                FailsafeCause::GpsInvalid => self.counters.entries_gps_invalid += 1,
+                FailsafeCause::DeadlineEscalation => self.counters.entries_deadline += 1,
             }
         }
-        if self.failsafe.is_active() {
-            if wanted == FailsafeReason::None {
-                self.fresh_streak = self.fresh_streak.saturating_add(1);
-            } else {
-                self.fresh_streak = 0;
-                // Report the most basic cause still present.
-                self.reason = wanted;
-            }
-            // After a descent the law starts over from the measured state: only within an
-            // envelope it can take over from (a restart on a tumbling vehicle commanded
-            // ±30 N); meanwhile the descent law levels it.
-            let recoverable = !self.descended
-                || measurement.is_some_and(|m| {
-                    m.euler[0].abs() < RECOVERY_TILT_RAD
-                        && m.euler[1].abs() < RECOVERY_TILT_RAD
-                        && m.rates.norm() < RECOVERY_RATE_RADPS
-                });
-            if self.fresh_streak >= self.cfg.recovery_cycles && recoverable {
-                self.failsafe.disengage();
-                self.reason = FailsafeReason::None;
-                self.hold_wanted = false;
-                self.counters.failsafe_exits += 1;
-                // If the descent law flew the vehicle, the ESOs were fed the law's commands
-                // while other forces acted: their disturbance and derivative estimates are off
-                // (carrying on from them diverged within seconds on the VM's stalls). The law
-                // then starts over from where the vehicle is; the differentiators lead it back
-                // to the set-point. After a hold only, the law is still in step.
-                if self.descended {
-                    if let Some(m) = measurement {
-                        self.restart_law(&m);
-                        self.step_law(index);
-                        self.next_instant = index + 1;
-                    }
+        if let Some(after_descent) = transition.left {
+            self.failsafe.disengage();
+            self.counters.failsafe_exits += 1;
+            // If the descent law flew the vehicle, the ESOs were fed the law's commands while
+            // other forces acted: their disturbance and derivative estimates are off (carrying
+            // on from them diverged within seconds on the VM's stalls). The law then starts
+            // over from where the vehicle is; the differentiators lead it back to the
+            // set-point. After a hold only, the law is still in step.
+            if after_descent {
+                if let Some(m) = measurement {
+                    self.restart_law(&m);
+                    self.step_law(index);
+                    self.next_instant = index + 1;
                 }
             }
         }
@@ -916,27 +901,17 @@ impl ControllerTask {
         let mut forces;
         let mut mode;
         let motor_mode;
-        let hold_cycles = (self.cfg.failsafe_hold_s / self.period_s).round() as u64;
-        if self.failsafe.is_active() {
-            self.failsafe_cycles_now += 1;
-        }
-        let holding = self.failsafe.is_active()
-            && self.reason == FailsafeReason::ImuStale
-            && !self.descended
-            && self.failsafe_cycles_now <= hold_cycles
-            && self.last_out.is_some();
         // Position lost, attitude and dead reckoning still good: the law flies on, holding.
         // A cycle whose sample is late holds the newest command, as in normal flight (falling
         // through to the descent law for one late sample gave the position hold up for good:
         // the vehicle was then flown by the level descent and drifted with the wind).
-        let holding_position = self.failsafe.is_active()
-            && matches!(
-                self.reason,
-                FailsafeReason::GpsInvalid | FailsafeReason::DeadlineEscalation
-            )
-            && fresh
-            && self.may_hold_position(time_since_gps);
-        if holding {
+        let action = self.mode.action(&Means {
+            law_started: self.started,
+            have_command: self.last_out.is_some(),
+            fresh,
+            position_hold_time_left: self.position_hold_time_left(time_since_gps),
+        });
+        if action == Action::HoldCommand {
             // The last command's thrust with the trim's torques: the law's instantaneous
             // torques carry its noise (0.4 N·m peaks on the paper sensors, against a steady
             // 0.06 N·m), and held for 0.1 s such a peak alone tips the vehicle 0.3 rad.
@@ -952,7 +927,7 @@ impl ControllerTask {
             mode = ControllerMode::Hold;
             motor_mode = MotorMode::Failsafe;
             self.counters.failsafe_cycles += 1;
-        } else if let (true, Some(out)) = (holding_position, self.last_out) {
+        } else if let (Action::HoldPosition, Some(out)) = (action, self.last_out) {
             forces = out.rotor_forces;
             mode = if stepped && self.last_step == Some(index) {
                 self.note_trim(&forces);
@@ -963,8 +938,7 @@ impl ControllerTask {
             motor_mode = MotorMode::Failsafe;
             self.counters.failsafe_cycles += 1;
             self.counters.position_hold_cycles += 1;
-        } else if self.failsafe.is_active() {
-            self.descended = true;
+        } else if action == Action::Descend {
             let sensing = FailsafeSensing {
                 attitude: if fresh {
                     measurement.map(|m| (m.euler, m.rates))
@@ -996,7 +970,7 @@ impl ControllerTask {
                 motor_mode = MotorMode::Failsafe;
             }
             self.counters.failsafe_cycles += 1;
-        } else if let (Some(out), true) = (self.last_out, self.started) {
+        } else if let (Action::Fly, Some(out)) = (action, self.last_out) {
             forces = out.rotor_forces;
             motor_mode = MotorMode::Normal;
             self.note_trim(&forces);
@@ -1064,7 +1038,7 @@ impl ControllerTask {
             input_age_ns: sched_age_ns.unwrap_or(u64::MAX),
             mode: mode as u8,
             failsafe: self.failsafe.is_active() as u8,
-            failsafe_reason: self.reason as u8,
+            failsafe_reason: failsafe_reason(self.mode.cause()) as u8,
             position_valid: position_valid as u8,
             saturated: forces.iter().any(|f| !(0.0..=f_max).contains(f)) as u8,
             reserved: [0; 3],
