@@ -270,6 +270,31 @@ pub struct TaskCounters {
     pub measurements_used: u64,
 }
 
+/// How fresh the cycle's inputs are.
+#[derive(Debug, Clone, Copy)]
+struct Freshness {
+    /// Newest input's stamp → the cycle's wake-up.
+    input_age_ns: Option<u64>,
+    /// Newest input's stamp → the cycle's scheduled instant, less the controller's own stalls.
+    sched_age_ns: Option<u64>,
+    fresh: bool,
+    /// The newest fix the estimator accepted is within the GPS timeout.
+    fresh_good_gps: bool,
+}
+
+/// What one cycle knows once its inputs are merged.
+#[derive(Debug, Clone, Copy)]
+struct CycleState {
+    index: u64,
+    t: f64,
+    /// The law was stepped in this cycle.
+    stepped: bool,
+    measurement: Option<Measurement>,
+    position_valid: bool,
+    time_since_gps: f64,
+    fresh: Freshness,
+}
+
 /// The wire form of a failsafe cause (telemetry).
 fn failsafe_reason(cause: Option<FailsafeCause>) -> FailsafeReason {
     match cause {
@@ -734,13 +759,40 @@ impl ControllerTask {
         }
     }
 
-    /// One control cycle.
+    /// One control cycle: merge the inputs (stepping the law for every complete instant),
+    /// judge their freshness, decide the flight mode, fly it, and report.
     pub fn cycle(&mut self, inp: &CycleInput) -> CycleOutput {
         self.counters.cycles += 1;
         self.stalls.note_wake(inp.woke_ns, inp.scheduled_ns);
         let index = inp.index;
         let t = index as f64 * self.period_s;
-        let now = inp.woke_ns;
+        let steps_before = self.counters.law_steps;
+        // The law follows the data also during a failsafe (its output is not applied then):
+        // after a short outage it is still in step with the vehicle, and the samples of the
+        // outage, when they arrive late, are caught up in order.
+        self.merge_inputs(inp);
+        let fresh = self.judge_freshness(inp);
+        self.step_complete_instants(index);
+        let (measurement, position_valid, time_since_gps) = self.measure(t);
+        let c = CycleState {
+            index,
+            t,
+            stepped: self.counters.law_steps > steps_before,
+            measurement,
+            position_valid: position_valid && measurement.is_some(),
+            time_since_gps,
+            fresh,
+        };
+        let action = self.decide_mode(&c);
+        let (forces, mode, motor_mode) = self.fly(action, &c);
+        self.report_cycle(inp, &c, forces, mode, motor_mode)
+    }
+
+    /// Feeds the cycle's inputs in the sensors process's order (GPS before IMU, by publication)
+    /// and steps the law for every control instant whose data is complete before each input.
+    /// A backlog beyond `MAX_CATCH_UP_STEPS` instants is skipped.
+    fn merge_inputs(&mut self, inp: &CycleInput) {
+        let index = inp.index;
         let (start_ns, period_ns) = (self.start_ns, self.period_ns);
         let instant_ns = move |j: u64| start_ns.saturating_add(j.saturating_mul(period_ns));
         // Control instants not yet computed; a backlog beyond the limit is skipped.
@@ -750,12 +802,7 @@ impl ControllerTask {
         if self.next_instant < j {
             self.counters.instants_skipped += j - self.next_instant;
         }
-        // The law follows the data also during a failsafe (its output is not applied then):
-        // after a short outage it is still in step with the vehicle, and the samples of the
-        // outage, when they arrive late, are caught up in order.
-        let stepping = true;
         let latency_ns = (self.cfg.gps_latency_s * 1e9) as u64;
-        let steps_before = self.counters.law_steps;
         match self.cfg.source {
             MeasurementSource::Estimator => {
                 // Merge by publication stamp: the sensors process's order (GPS before IMU).
@@ -774,11 +821,7 @@ impl ControllerTask {
                         inp.imu[i].header.stamp_ns
                     };
                     // Every instant before this input is complete: step the law for it.
-                    while stepping
-                        && j <= index
-                        && stamp > instant_ns(j)
-                        && self.newest_input_ns.is_some()
-                    {
+                    while j <= index && stamp > instant_ns(j) && self.newest_input_ns.is_some() {
                         self.step_law(j);
                         j += 1;
                     }
@@ -795,8 +838,7 @@ impl ControllerTask {
             }
             MeasurementSource::Truth => {
                 for m in inp.measured {
-                    while stepping
-                        && j <= index
+                    while j <= index
                         && m.header.stamp_ns > instant_ns(j)
                         && self.newest_measured.is_some()
                     {
@@ -814,6 +856,13 @@ impl ControllerTask {
                 }
             }
         }
+        self.next_instant = j;
+    }
+
+    /// Judges the newest input's freshness and re-initializes a restarted estimator once the
+    /// data is fresh.
+    fn judge_freshness(&mut self, inp: &CycleInput) -> Freshness {
+        let now = inp.woke_ns;
         let input_age_ns = self.newest_input_ns.map(|s| now.saturating_sub(s));
         // Freshness is judged at the cycle's scheduled instant, not at its wake-up, and
         // without the time the controller itself was stalled since the input's stamp: after a
@@ -837,17 +886,31 @@ impl ControllerTask {
         if self.needs_reinit && fresh {
             self.try_reinit(fresh_gps);
         }
-        // The instants whose data is complete.
-        while stepping && j <= index && self.newest_input_ns.is_some_and(|s| s >= instant_ns(j)) {
+        Freshness {
+            input_age_ns,
+            sched_age_ns,
+            fresh,
+            fresh_good_gps,
+        }
+    }
+
+    /// Steps the law for the instants up to `index` whose data is complete.
+    fn step_complete_instants(&mut self, index: u64) {
+        let (start_ns, period_ns) = (self.start_ns, self.period_ns);
+        let instant_ns = move |j: u64| start_ns.saturating_add(j.saturating_mul(period_ns));
+        let mut j = self.next_instant;
+        while j <= index && self.newest_input_ns.is_some_and(|s| s >= instant_ns(j)) {
             self.step_law(j);
             j += 1;
         }
         self.next_instant = j;
-        let stepped = self.counters.law_steps > steps_before;
-        let (measurement, position_valid, time_since_gps) = self.measure(t);
-        let position_valid = position_valid && measurement.is_some();
+    }
 
-        // Mode decision.
+    /// The flight mode's decision and its side effects (the descent law engaged or left, the
+    /// law restarted after a descent); returns what flies the vehicle this cycle.
+    fn decide_mode(&mut self, c: &CycleState) -> Action {
+        let (index, measurement, fresh) = (c.index, c.measurement, c.fresh.fresh);
+        let (position_valid, time_since_gps) = (c.position_valid, c.time_since_gps);
         let startup = !self.started
             && self.newest_input_ns.is_none()
             && (self.cycles_without_input as f64) <= self.cfg.stale_periods;
@@ -896,21 +959,26 @@ impl ControllerTask {
                 }
             }
         }
-
-        let setpoint = self.cfg.setpoint_at(t);
-        let mut forces;
-        let mut mode;
-        let motor_mode;
         // Position lost, attitude and dead reckoning still good: the law flies on, holding.
         // A cycle whose sample is late holds the newest command, as in normal flight (falling
         // through to the descent law for one late sample gave the position hold up for good:
         // the vehicle was then flown by the level descent and drifted with the wind).
-        let action = self.mode.action(&Means {
+        self.mode.action(&Means {
             law_started: self.started,
             have_command: self.last_out.is_some(),
             fresh,
             position_hold_time_left: self.position_hold_time_left(time_since_gps),
-        });
+        })
+    }
+
+    /// The forces of `action`, the mode it is reported as, and what the plant is told.
+    fn fly(&mut self, action: Action, c: &CycleState) -> ([f64; 4], ControllerMode, MotorMode) {
+        let (index, stepped, measurement) = (c.index, c.stepped, c.measurement);
+        let (fresh, fresh_good_gps) = (c.fresh.fresh, c.fresh.fresh_good_gps);
+        let (position_valid, time_since_gps) = (c.position_valid, c.time_since_gps);
+        let mut forces;
+        let mut mode;
+        let motor_mode;
         if action == Action::HoldCommand {
             // The last command's thrust with the trim's torques: the law's instantaneous
             // torques carry its noise (0.4 N·m peaks on the paper sensors, against a steady
@@ -1000,6 +1068,21 @@ impl ControllerTask {
             }
         }
 
+        (forces, mode, motor_mode)
+    }
+
+    /// The motor command and the telemetry of the cycle.
+    fn report_cycle(
+        &mut self,
+        inp: &CycleInput,
+        c: &CycleState,
+        forces: [f64; 4],
+        mode: ControllerMode,
+        motor_mode: MotorMode,
+    ) -> CycleOutput {
+        let (t, measurement, position_valid) = (c.t, c.measurement, c.position_valid);
+        let (input_age_ns, sched_age_ns) = (c.fresh.input_age_ns, c.fresh.sched_age_ns);
+        let setpoint = self.cfg.setpoint_at(t);
         let header = Header::new(self.run_id, self.seq, inp.scheduled_ns, inp.woke_ns);
         self.seq += 1;
         let source_stamp_ns = self.newest_input_ns.unwrap_or(0);
