@@ -195,6 +195,21 @@ struct Scratch {
     iox_prefix: String,
 }
 
+impl Scratch {
+    /// A fresh scratch directory of this bench process (with `iox/` for the IPC runs).
+    fn create() -> Result<Self, SuiteError> {
+        let pid = std::process::id();
+        let dir =
+            std::env::temp_dir().join(format!("quad-bench-{pid}-{}", now_ns() % 1_000_000_000));
+        std::fs::create_dir_all(dir.join("iox"))
+            .map_err(|e| SuiteError::Setup(format!("scratch directory {}: {e}", dir.display())))?;
+        Ok(Scratch {
+            dir,
+            iox_prefix: format!("qb{pid}_"),
+        })
+    }
+}
+
 impl Drop for Scratch {
     fn drop(&mut self) {
         let _ = std::fs::remove_dir_all(&self.dir);
@@ -231,6 +246,61 @@ fn on_cpu<R: Send>(cpu: Option<usize>, f: impl FnOnce() -> R + Send) -> (R, Stri
             Err(p) => std::panic::resume_unwind(p),
         }
     })
+}
+
+/// One payload × variant of the IPC measurement, accumulated over its rounds.
+struct IpcAcc {
+    primary: Hist,
+    age: Hist,
+    send: Hist,
+    expected: u64,
+    received: u64,
+    lost: u64,
+    out_of_order: u64,
+    rounds: Vec<IpcRound>,
+    errors: Vec<String>,
+    scheduling: String,
+}
+
+impl IpcAcc {
+    fn new() -> Self {
+        Self {
+            primary: new_hist(),
+            age: new_hist(),
+            send: new_hist(),
+            expected: 0,
+            received: 0,
+            lost: 0,
+            out_of_order: 0,
+            rounds: Vec::new(),
+            errors: Vec::new(),
+            scheduling: String::new(),
+        }
+    }
+
+    /// One round's subscriber and publisher results.
+    fn add(&mut self, round: usize, s: &SubOutcome, p: &PubOutcome, steal: Steal) {
+        let h = s.primary.to_hist();
+        merge(&mut self.primary, &h);
+        if let Some(age) = &s.age {
+            merge(&mut self.age, &age.to_hist());
+        }
+        merge(&mut self.send, &p.send.to_hist());
+        self.expected += s.expected;
+        self.received += s.received;
+        self.lost += s.lost;
+        self.out_of_order += s.out_of_order;
+        self.scheduling = format!("{} / {}", s.rt.describe(), p.rt.describe());
+        self.rounds.push(IpcRound {
+            round,
+            primary: Summary::of(&h),
+            lost: s.lost,
+            timed_out: s.timed_out,
+            empty_cycles: s.empty_cycles,
+            multi_cycles: s.multi_cycles,
+            steal,
+        });
+    }
 }
 
 struct Ctx<'a> {
@@ -532,18 +602,6 @@ impl Ctx<'_> {
     }
 
     fn ipc(&mut self, condition: &str) -> IpcSection {
-        struct Acc {
-            primary: Hist,
-            age: Hist,
-            send: Hist,
-            expected: u64,
-            received: u64,
-            lost: u64,
-            out_of_order: u64,
-            rounds: Vec<IpcRound>,
-            errors: Vec<String>,
-            scheduling: String,
-        }
         let mut notes = Vec::new();
         let variants: Vec<Variant> = Variant::ALL
             .into_iter()
@@ -567,25 +625,9 @@ impl Ctx<'_> {
              different CPUs: spinning under SCHED_FIFO would trip RT throttling"
                 .to_string(),
         );
-        let mut acc: Vec<Vec<Acc>> = Payload::ALL
+        let mut acc: Vec<Vec<IpcAcc>> = Payload::ALL
             .iter()
-            .map(|_| {
-                variants
-                    .iter()
-                    .map(|_| Acc {
-                        primary: new_hist(),
-                        age: new_hist(),
-                        send: new_hist(),
-                        expected: 0,
-                        received: 0,
-                        lost: 0,
-                        out_of_order: 0,
-                        rounds: Vec::new(),
-                        errors: Vec::new(),
-                        scheduling: String::new(),
-                    })
-                    .collect()
-            })
+            .map(|_| variants.iter().map(|_| IpcAcc::new()).collect())
             .collect();
         for round in 1..=self.plan.ipc_rounds {
             (self.log)(&format!(
@@ -599,28 +641,7 @@ impl Ctx<'_> {
                     let r = self.ipc_chunk(variant, payload);
                     let a = &mut acc[pi][vi];
                     match r {
-                        Ok((s, p, steal)) => {
-                            let h = s.primary.to_hist();
-                            merge(&mut a.primary, &h);
-                            if let Some(age) = &s.age {
-                                merge(&mut a.age, &age.to_hist());
-                            }
-                            merge(&mut a.send, &p.send.to_hist());
-                            a.expected += s.expected;
-                            a.received += s.received;
-                            a.lost += s.lost;
-                            a.out_of_order += s.out_of_order;
-                            a.scheduling = format!("{} / {}", s.rt.describe(), p.rt.describe());
-                            a.rounds.push(IpcRound {
-                                round,
-                                primary: Summary::of(&h),
-                                lost: s.lost,
-                                timed_out: s.timed_out,
-                                empty_cycles: s.empty_cycles,
-                                multi_cycles: s.multi_cycles,
-                                steal,
-                            });
-                        }
+                        Ok((s, p, steal)) => a.add(round, &s, &p, steal),
                         Err(e) => a.errors.push(format!("round {round}: {e}")),
                     }
                 }
@@ -730,6 +751,40 @@ impl Ctx<'_> {
         }
     }
 
+    /// Measurements 3 and 4 again with the load running on the other CPUs.
+    #[allow(clippy::type_complexity)]
+    fn under_load(
+        &mut self,
+        notes: &mut Vec<String>,
+    ) -> (Option<LoadRun<JitterSection>>, Option<LoadRun<IpcSection>>) {
+        let bound = (1.5 * (self.plan.jitter_s() + self.plan.ipc_s()) + 120.0) as u64;
+        match self.start_load(bound) {
+            Ok((mut child, generator)) => {
+                (self.log)(&format!("load running: {generator}"));
+                let j = self.jitter("load");
+                let i = self.ipc("load");
+                child.stop(Duration::from_secs(5));
+                let load_cpus = self.place.load_cpus.clone();
+                (
+                    Some(LoadRun {
+                        generator: generator.clone(),
+                        load_cpus: load_cpus.clone(),
+                        result: j,
+                    }),
+                    Some(LoadRun {
+                        generator,
+                        load_cpus,
+                        result: i,
+                    }),
+                )
+            }
+            Err(e) => {
+                notes.push(format!("--load: the load could not be started: {e}"));
+                (None, None)
+            }
+        }
+    }
+
     /// Starts the load for `seconds` at most; returns the child and its description.
     fn start_load(&mut self, seconds: u64) -> Result<(ChildProc, String), String> {
         let cpus = self.place.load_cpus.clone();
@@ -796,7 +851,20 @@ fn target(
     }
 }
 
+/// The issue's targets against the measured figures (none is met or missed on an emulated
+/// run: its timings are not comparable).
 fn targets(report: &BenchReport) -> Vec<TargetCheck> {
+    let mut t = target_rows(report);
+    if report.machine.emulated.is_some() {
+        for r in &mut t {
+            r.met = None;
+            r.note = "emulated run: not comparable".into();
+        }
+    }
+    t
+}
+
+fn target_rows(report: &BenchReport) -> Vec<TargetCheck> {
     let mut t = Vec::new();
     let step = &report.controller_step.result;
     for (n, s) in [("ADRC", &step.adrc), ("FL", &step.fl)] {
@@ -901,19 +969,8 @@ fn targets(report: &BenchReport) -> Vec<TargetCheck> {
     t
 }
 
-/// Runs the whole bench. `lockstep(i)` runs the lockstep scenario once with controller `i`
-/// (0 = ADRC, 1 = FL); `log` gets progress lines.
-pub fn run(
-    cfg: &SuiteConfig,
-    scenario: &Scenario,
-    lockstep: &mut (dyn FnMut(usize) -> Result<LockstepOutcome, String> + Send),
-    log: &mut dyn FnMut(&str),
-) -> Result<Outputs, SuiteError> {
-    let t_start = Instant::now();
-    let started_unix_s = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.as_secs())
-        .unwrap_or(0);
+/// The child binary and the priority the bench was asked to use are there and valid.
+fn check_setup(cfg: &SuiteConfig) -> Result<(), SuiteError> {
     if !crate::child::is_executable(&cfg.quad_bench) {
         return Err(SuiteError::Setup(format!(
             "the child binary {} is missing or not executable (build it with \
@@ -927,16 +984,13 @@ pub fn run(
             cfg.priority
         )));
     }
-    let machine = machine::describe();
-    let mut plan = if cfg.quick {
-        Plan::quick()
-    } else {
-        Plan::full()
-    };
-    let place = placement(&machine, cfg.measure_cpu)?;
+    Ok(())
+}
+
+/// What the reader of the report must know about the machine before any number.
+fn machine_notes(machine: &MachineInfo, place: &Placement) -> Vec<String> {
     let mut notes = Vec::new();
     if let Some(why) = &machine.emulated {
-        plan = plan.for_emulation();
         notes.push(emulation_note(why, &machine.arch));
     }
     if machine.build_profile == "debug" {
@@ -971,14 +1025,35 @@ pub fn run(
                 .into(),
         );
     }
-    let pid = std::process::id();
-    let dir = std::env::temp_dir().join(format!("quad-bench-{pid}-{}", now_ns() % 1_000_000_000));
-    std::fs::create_dir_all(dir.join("iox"))
-        .map_err(|e| SuiteError::Setup(format!("scratch directory {}: {e}", dir.display())))?;
-    let scratch = Scratch {
-        dir,
-        iox_prefix: format!("qb{pid}_"),
+    notes
+}
+
+/// Runs the whole bench. `lockstep(i)` runs the lockstep scenario once with controller `i`
+/// (0 = ADRC, 1 = FL); `log` gets progress lines.
+pub fn run(
+    cfg: &SuiteConfig,
+    scenario: &Scenario,
+    lockstep: &mut (dyn FnMut(usize) -> Result<LockstepOutcome, String> + Send),
+    log: &mut dyn FnMut(&str),
+) -> Result<Outputs, SuiteError> {
+    let t_start = Instant::now();
+    let started_unix_s = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_secs())
+        .unwrap_or(0);
+    check_setup(cfg)?;
+    let machine = machine::describe();
+    let mut plan = if cfg.quick {
+        Plan::quick()
+    } else {
+        Plan::full()
     };
+    let place = placement(&machine, cfg.measure_cpu)?;
+    if machine.emulated.is_some() {
+        plan = plan.for_emulation();
+    }
+    let mut notes = machine_notes(&machine, &place);
+    let scratch = Scratch::create()?;
 
     log(&format!(
         "controller step cost: {} passes × 80 s per controller",
@@ -1024,29 +1099,11 @@ pub fn run(
     // Data-triggered (the default) and time-triggered, back to back in the same bench run.
     let sensor_to_actuator = ctx.sensor_to_actuator("data");
     let sensor_to_actuator_time = ctx.sensor_to_actuator("time");
-    let (mut jitter_load, mut ipc_load) = (None, None);
-    if cfg.load {
-        let bound = (1.5 * (plan.jitter_s() + plan.ipc_s()) + 120.0) as u64;
-        match ctx.start_load(bound) {
-            Ok((mut child, generator)) => {
-                (ctx.log)(&format!("load running: {generator}"));
-                let j = ctx.jitter("load");
-                let i = ctx.ipc("load");
-                child.stop(Duration::from_secs(5));
-                jitter_load = Some(LoadRun {
-                    generator: generator.clone(),
-                    load_cpus: place.load_cpus.clone(),
-                    result: j,
-                });
-                ipc_load = Some(LoadRun {
-                    generator,
-                    load_cpus: place.load_cpus.clone(),
-                    result: i,
-                });
-            }
-            Err(e) => notes.push(format!("--load: the load could not be started: {e}")),
-        }
-    }
+    let (jitter_load, ipc_load) = if cfg.load {
+        ctx.under_load(&mut notes)
+    } else {
+        (None, None)
+    };
     let hists = std::mem::take(&mut ctx.hists);
     drop(ctx);
     drop(scratch);
@@ -1086,12 +1143,6 @@ pub fn run(
         files: hists.iter().map(|(n, _)| n.clone()).collect(),
     };
     report.targets = targets(&report);
-    if report.machine.emulated.is_some() {
-        for t in &mut report.targets {
-            t.met = None;
-            t.note = "emulated run: not comparable".into();
-        }
-    }
     Ok(Outputs { report, hists })
 }
 

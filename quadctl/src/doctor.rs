@@ -1045,8 +1045,9 @@ fn root_groups(t: &Tree, roots: &[String]) -> Vec<(String, Vec<String>)> {
     groups
 }
 
-fn check_stale_iceoryx2(t: &Tree, roots: &[String]) -> Check {
-    // iceoryx2 segments in /dev/shm, by file prefix.
+/// iceoryx2 segments in /dev/shm by file prefix, and the count of harmless `global_mgmt`
+/// markers (16 bytes each, left after every clean exit).
+fn iceoryx2_shm_files(t: &Tree) -> (BTreeMap<String, Vec<String>>, usize) {
     let mut shm_by_prefix: BTreeMap<String, Vec<String>> = BTreeMap::new();
     let mut benign = 0usize;
     for (name, ty) in t.entries("dev/shm").unwrap_or_default() {
@@ -1054,7 +1055,6 @@ fn check_stale_iceoryx2(t: &Tree, roots: &[String]) -> Check {
             continue;
         }
         if let Some(prefix) = iceoryx2_shm_prefix(&name) {
-            // The 16-byte global_mgmt stays after every clean exit: harmless.
             if name.ends_with(".global_mgmt") {
                 benign += 1;
                 continue;
@@ -1065,6 +1065,11 @@ fn check_stale_iceoryx2(t: &Tree, roots: &[String]) -> Check {
                 .push(format!("/dev/shm/{name}"));
         }
     }
+    (shm_by_prefix, benign)
+}
+
+fn check_stale_iceoryx2(t: &Tree, roots: &[String]) -> Check {
+    let (shm_by_prefix, benign) = iceoryx2_shm_files(t);
     let groups = root_groups(t, roots);
     if shm_by_prefix.is_empty() && groups.is_empty() {
         let mut s = String::from("no iceoryx2 files left from a dead run");

@@ -93,30 +93,7 @@ pub fn apply_with(cfg: &RtConfig, mode: PrivilegeMode) -> Result<RtStatus, RtErr
     }
 
     // After mlockall, so the touched pages are locked as they fault in.
-    let mut prefault = cfg.prefault_stack_bytes;
-    let mut clamped = false;
-    if let Some(free) = free_stack_bytes() {
-        let usable = free.saturating_sub(STACK_MARGIN_BYTES);
-        if prefault > usable {
-            failures.push((
-                RtItem::StackPrefault,
-                format!(
-                    "{} bytes requested, only {usable} free on this thread's stack; touched {usable}",
-                    cfg.prefault_stack_bytes
-                ),
-            ));
-            prefault = usable;
-            clamped = true;
-        }
-    }
-    let chunks = if clamped {
-        prefault / PREFAULT_CHUNK
-    } else {
-        prefault.div_ceil(PREFAULT_CHUNK)
-    };
-    if chunks > 0 {
-        touch_stack(chunks);
-    }
+    let stack_prefaulted_bytes = prefault_stack(cfg.prefault_stack_bytes, &mut failures);
 
     if let Some(cpu) = cfg.cpu {
         if !core_affinity::set_for_current(core_affinity::CoreId { id: cpu }) {
@@ -133,6 +110,75 @@ pub fn apply_with(cfg: &RtConfig, mode: PrivilegeMode) -> Result<RtStatus, RtErr
     }
 
     // Read back what is in force, never assume.
+    let (sched_fifo, granted_priority, pinned_cpu) = read_back(cfg, &mut failures);
+    // SAFETY: PR_GET_TIMERSLACK takes no pointer; it returns the slack.
+    let slack = unsafe { libc::prctl(libc::PR_GET_TIMERSLACK, 0, 0, 0, 0) };
+    let timer_slack_ns = if slack < 0 { 0 } else { slack as u64 };
+
+    if cfg.require_rt {
+        if let Some((item, reason)) = failures
+            .iter()
+            .find(|(i, _)| matches!(i, RtItem::MemoryLock | RtItem::Scheduler | RtItem::Affinity))
+        {
+            return Err(RtError::NotGranted {
+                item: *item,
+                reason: reason.clone(),
+            });
+        }
+    }
+
+    Ok(RtStatus {
+        sched_fifo,
+        priority: granted_priority,
+        memory_locked,
+        pinned_cpu,
+        timer_slack_ns,
+        stack_prefaulted_bytes,
+        warnings: failures
+            .into_iter()
+            .map(|(item, reason)| format!("{item}: {reason}"))
+            .collect(),
+    })
+}
+
+/// Touches `requested` bytes of this thread's stack (at most what is free of it, less a
+/// margin: a clamp is a failure), so its pages are present before the loop. Returns the bytes
+/// touched.
+fn prefault_stack(requested: usize, failures: &mut Vec<(RtItem, String)>) -> usize {
+    let mut prefault = requested;
+    let mut clamped = false;
+    if let Some(free) = free_stack_bytes() {
+        let usable = free.saturating_sub(STACK_MARGIN_BYTES);
+        if prefault > usable {
+            failures.push((
+                RtItem::StackPrefault,
+                format!(
+                    "{} bytes requested, only {usable} free on this thread's stack; touched {usable}",
+                    requested
+                ),
+            ));
+            prefault = usable;
+            clamped = true;
+        }
+    }
+    let chunks = if clamped {
+        prefault / PREFAULT_CHUNK
+    } else {
+        prefault.div_ceil(PREFAULT_CHUNK)
+    };
+    if chunks > 0 {
+        touch_stack(chunks);
+    }
+
+    chunks * PREFAULT_CHUNK
+}
+
+/// The scheduling policy, priority and CPU in force, each asked-for one that is not recorded
+/// as a failure: (SCHED_FIFO, priority, the one CPU the thread may run on).
+fn read_back(
+    cfg: &RtConfig,
+    failures: &mut Vec<(RtItem, String)>,
+) -> (bool, Option<u8>, Option<usize>) {
     let (policy, granted_priority) = current_sched();
     let sched_fifo = policy == libc::SCHED_FIFO;
     if let Some(p) = cfg.priority {
@@ -156,34 +202,7 @@ pub fn apply_with(cfg: &RtConfig, mode: PrivilegeMode) -> Result<RtStatus, RtErr
             ));
         }
     }
-    // SAFETY: PR_GET_TIMERSLACK takes no pointer; it returns the slack.
-    let slack = unsafe { libc::prctl(libc::PR_GET_TIMERSLACK, 0, 0, 0, 0) };
-    let timer_slack_ns = if slack < 0 { 0 } else { slack as u64 };
-
-    if cfg.require_rt {
-        if let Some((item, reason)) = failures
-            .iter()
-            .find(|(i, _)| matches!(i, RtItem::MemoryLock | RtItem::Scheduler | RtItem::Affinity))
-        {
-            return Err(RtError::NotGranted {
-                item: *item,
-                reason: reason.clone(),
-            });
-        }
-    }
-
-    Ok(RtStatus {
-        sched_fifo,
-        priority: granted_priority,
-        memory_locked,
-        pinned_cpu,
-        timer_slack_ns,
-        stack_prefaulted_bytes: chunks * PREFAULT_CHUNK,
-        warnings: failures
-            .into_iter()
-            .map(|(item, reason)| format!("{item}: {reason}"))
-            .collect(),
-    })
+    (sched_fifo, granted_priority, pinned_cpu)
 }
 
 fn os_error() -> String {

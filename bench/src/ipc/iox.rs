@@ -69,6 +69,132 @@ pub fn run_publisher(p: &IpcParams, linger: &mut dyn FnMut()) -> Result<PubOutco
     crate::with_payload_type!(p.payload, publisher, p, linger)
 }
 
+type Sub<T> = iceoryx2::port::subscriber::Subscriber<Transport, T, ()>;
+
+/// The product's way: wake half a period after the publisher and drain. Returns (timed out,
+/// empty cycles, cycles with more than one sample).
+fn next_cycle_loop<T: Stamped>(
+    p: &IpcParams,
+    sub: &Sub<T>,
+    tally: &mut Tally,
+    deadline: u64,
+) -> Result<(bool, u64, u64), IpcError> {
+    let (mut timed_out, mut empty, mut multi) = (false, 0u64, 0u64);
+    let mut timer = PeriodicTimer::starting_at(p.start_ns + p.period_ns / 2, p.period_ns)?;
+    while !tally.done() {
+        let w = timer.wait_next();
+        let mut got = 0u32;
+        while let Some(s) = sub.receive().map_err(|e| iox_err("receive", e))? {
+            let t1 = now_ns();
+            let (seq, t0) = s.payload().read();
+            drop(s);
+            tally.observe(seq, t0, t1, Some(w.woke_ns));
+            got += 1;
+        }
+        match got {
+            0 => empty += 1,
+            1 => {}
+            _ => multi += 1,
+        }
+        if now_ns() > deadline {
+            timed_out = !tally.done();
+            break;
+        }
+    }
+    Ok((timed_out, empty, multi))
+}
+
+/// Sleep in a WaitSet on the event the publisher notifies after each send. Returns whether
+/// it timed out.
+fn event_loop<T: Stamped>(
+    sub: &Sub<T>,
+    listener: &iceoryx2::port::listener::Listener<Transport>,
+    tally: &mut Tally,
+    deadline: u64,
+) -> Result<bool, IpcError> {
+    let mut timed_out = false;
+    let ws = WaitSetBuilder::new()
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<Transport>()
+        .map_err(|e| iox_err("waitset", e))?;
+    let guard = ws
+        .attach_notification(listener)
+        .map_err(|e| iox_err("attach", e))?;
+    let mut failure = None;
+    while !tally.done() {
+        let now = now_ns();
+        if now > deadline {
+            timed_out = true;
+            break;
+        }
+        let wait = Duration::from_nanos((deadline - now).min(100_000_000));
+        ws.wait_and_process_once_with_timeout(
+            |id| {
+                if id.has_event_from(&guard) {
+                    let _ = listener.try_wait(|_| {});
+                    loop {
+                        match sub.receive() {
+                            Ok(Some(s)) => {
+                                let t1 = now_ns();
+                                let (seq, t0) = s.payload().read();
+                                drop(s);
+                                tally.observe(seq, t0, t1, None);
+                            }
+                            Ok(None) => break,
+                            Err(e) => {
+                                failure = Some(iox_err("receive", e));
+                                return CallbackProgression::Stop;
+                            }
+                        }
+                    }
+                }
+                CallbackProgression::Continue
+            },
+            wait,
+        )
+        .map_err(|e| iox_err("wait", e))?;
+        if let Some(e) = failure.take() {
+            return Err(e);
+        }
+    }
+    Ok(timed_out)
+}
+
+/// Spin on `receive` (SCHED_OTHER). Returns whether it timed out.
+fn busy_poll_loop<T: Stamped>(
+    p: &IpcParams,
+    sub: &Sub<T>,
+    tally: &mut Tally,
+    deadline: u64,
+) -> Result<bool, IpcError> {
+    let mut timed_out = false;
+    // Nothing is sent before `start_ns`: sleep until one period before it, so that the
+    // spinning (nice -20) does not take the CPU time the publisher needs to start —
+    // with autogroup scheduling it would starve the whole session, publisher included,
+    // which an emulated (qemu-user) publisher then cannot start in time.
+    rt_runtime::timer::sleep_until_ns(p.start_ns.saturating_sub(p.period_ns));
+    let mut spins = 0u32;
+    while !tally.done() {
+        match sub.receive().map_err(|e| iox_err("receive", e))? {
+            Some(s) => {
+                let t1 = now_ns();
+                let (seq, t0) = s.payload().read();
+                drop(s);
+                tally.observe(seq, t0, t1, None);
+            }
+            None => {
+                std::hint::spin_loop();
+                spins = spins.wrapping_add(1);
+                if spins.is_multiple_of(4096) && now_ns() > deadline {
+                    timed_out = true;
+                    break;
+                }
+            }
+        }
+    }
+    Ok(timed_out)
+}
+
 fn subscriber<T: Stamped>(
     p: &IpcParams,
     ready: &mut dyn FnMut(&str),
@@ -98,112 +224,19 @@ fn subscriber<T: Stamped>(
     ready("");
     let mut tally = Tally::new(p);
     let deadline = p.sub_deadline_ns();
-    let mut empty = 0u64;
-    let mut multi = 0u64;
-    let mut timed_out = false;
-    match (p.variant, events) {
-        (Variant::IoxNextCycle, _) => {
-            let mut timer = PeriodicTimer::starting_at(p.start_ns + p.period_ns / 2, p.period_ns)?;
-            while !tally.done() {
-                let w = timer.wait_next();
-                let mut got = 0u32;
-                while let Some(s) = sub.receive().map_err(|e| iox_err("receive", e))? {
-                    let t1 = now_ns();
-                    let (seq, t0) = s.payload().read();
-                    drop(s);
-                    tally.observe(seq, t0, t1, Some(w.woke_ns));
-                    got += 1;
-                }
-                match got {
-                    0 => empty += 1,
-                    1 => {}
-                    _ => multi += 1,
-                }
-                if now_ns() > deadline {
-                    timed_out = !tally.done();
-                    break;
-                }
-            }
-        }
+    let (timed_out, empty, multi) = match (p.variant, events) {
+        (Variant::IoxNextCycle, _) => next_cycle_loop(p, &sub, &mut tally, deadline)?,
         (Variant::IoxEvent, Some(listener)) => {
-            let ws = WaitSetBuilder::new()
-                .signal_handling_mode(SignalHandlingMode::Disabled)
-                .create::<Transport>()
-                .map_err(|e| iox_err("waitset", e))?;
-            let guard = ws
-                .attach_notification(&listener)
-                .map_err(|e| iox_err("attach", e))?;
-            let mut failure = None;
-            while !tally.done() {
-                let now = now_ns();
-                if now > deadline {
-                    timed_out = true;
-                    break;
-                }
-                let wait = Duration::from_nanos((deadline - now).min(100_000_000));
-                ws.wait_and_process_once_with_timeout(
-                    |id| {
-                        if id.has_event_from(&guard) {
-                            let _ = listener.try_wait(|_| {});
-                            loop {
-                                match sub.receive() {
-                                    Ok(Some(s)) => {
-                                        let t1 = now_ns();
-                                        let (seq, t0) = s.payload().read();
-                                        drop(s);
-                                        tally.observe(seq, t0, t1, None);
-                                    }
-                                    Ok(None) => break,
-                                    Err(e) => {
-                                        failure = Some(iox_err("receive", e));
-                                        return CallbackProgression::Stop;
-                                    }
-                                }
-                            }
-                        }
-                        CallbackProgression::Continue
-                    },
-                    wait,
-                )
-                .map_err(|e| iox_err("wait", e))?;
-                if let Some(e) = failure.take() {
-                    return Err(e);
-                }
-            }
+            (event_loop(&sub, &listener, &mut tally, deadline)?, 0, 0)
         }
-        (Variant::IoxBusyPoll, _) => {
-            // Nothing is sent before `start_ns`: sleep until one period before it, so that the
-            // spinning (nice -20) does not take the CPU time the publisher needs to start —
-            // with autogroup scheduling it would starve the whole session, publisher included,
-            // which an emulated (qemu-user) publisher then cannot start in time.
-            rt_runtime::timer::sleep_until_ns(p.start_ns.saturating_sub(p.period_ns));
-            let mut spins = 0u32;
-            while !tally.done() {
-                match sub.receive().map_err(|e| iox_err("receive", e))? {
-                    Some(s) => {
-                        let t1 = now_ns();
-                        let (seq, t0) = s.payload().read();
-                        drop(s);
-                        tally.observe(seq, t0, t1, None);
-                    }
-                    None => {
-                        std::hint::spin_loop();
-                        spins = spins.wrapping_add(1);
-                        if spins.is_multiple_of(4096) && now_ns() > deadline {
-                            timed_out = true;
-                            break;
-                        }
-                    }
-                }
-            }
-        }
+        (Variant::IoxBusyPoll, _) => (busy_poll_loop(p, &sub, &mut tally, deadline)?, 0, 0),
         (v, _) => {
             return Err(IpcError::Params(format!(
                 "{} is not an iceoryx2 variant",
                 v.name()
             )))
         }
-    }
+    };
     let mut out = tally.outcome(rt, p.variant == Variant::IoxNextCycle, timed_out);
     out.empty_cycles = empty;
     out.multi_cycles = multi;

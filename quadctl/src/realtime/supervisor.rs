@@ -231,7 +231,6 @@ fn run_inner(opts: &RunOptions, hook: Option<&mut dyn SuperviseHook>) -> Result<
     result
 }
 
-#[allow(clippy::too_many_lines)]
 fn supervise(
     opts: &RunOptions,
     bins: &Path,
@@ -239,7 +238,7 @@ fn supervise(
     out: &Path,
     started: &Instant,
     signal: &Arc<AtomicUsize>,
-    mut hook: Option<&mut dyn SuperviseHook>,
+    hook: Option<&mut dyn SuperviseHook>,
 ) -> Result<RunOutcome> {
     let sc = &opts.scenario;
     let scenario_path = out.join("scenario.toml");
@@ -261,7 +260,7 @@ fn supervise(
 
     let node = env.node("quadctl", Role::Supervisor)?;
     env.harden_files();
-    let mut recorder = Recorder::new(
+    let recorder = Recorder::new(
         &node,
         env.names(),
         env.run_id(),
@@ -278,6 +277,73 @@ fn supervise(
 
     let cpu_start = CpuTimes::read();
     let start_ns = now_ns() + (opts.startup_margin_s * 1e9) as u64;
+    let [plant_args, sensor_args, ctrl_args] =
+        child_argv(opts, env, out, start_ns, &scenario_path, &config_path);
+    let mk = |name: &'static str, kind, args| ChildProc {
+        name,
+        kind,
+        bin: bins.join(name),
+        args,
+        log: out.join("proc").join(format!("{name}.log")),
+        child: None,
+        instance: 0,
+        instances: Vec::new(),
+        restart_at: None,
+    };
+    // Consumers first, so the first samples find their subscribers.
+    let mut children = [
+        mk("rt-controller", ProcessKind::Controller, ctrl_args),
+        mk("sensors", ProcessKind::Sensors, sensor_args),
+        mk("plant-sim", ProcessKind::Plant, plant_args),
+    ];
+    for c in children.iter_mut() {
+        c.spawn(started)?;
+    }
+    write_run_json(out, env, start_ns, &children)?;
+
+    let duration = sc.duration_s;
+    let progress = opts.progress.then(|| {
+        let pb = indicatif::ProgressBar::new((duration * 10.0).round() as u64);
+        pb.set_style(
+            indicatif::ProgressStyle::with_template("{spinner} [{elapsed_precise}] {bar:40} {msg}")
+                .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+        );
+        pb
+    });
+    let mut run = Supervision {
+        opts,
+        env,
+        out,
+        started,
+        start_ns,
+        control,
+        recorder,
+        node,
+        children,
+        control_seq: 0,
+        fatal: None,
+        rt_warned: false,
+        interrupted_by: None,
+        progress,
+    };
+    run.watch(signal, hook)?;
+    run.stop_children()?;
+    let cpu_end = CpuTimes::read();
+    if !run.rt_warned {
+        rt_warning(out, &run.children, true);
+    }
+    run.reports(cpu_start, cpu_end)
+}
+
+/// The command lines of plant-sim, sensors and rt-controller for this run.
+fn child_argv(
+    opts: &RunOptions,
+    env: &RunEnv,
+    out: &Path,
+    start_ns: u64,
+    scenario_path: &Path,
+    config_path: &Path,
+) -> [Vec<OsString>; 3] {
     let common = |priority: Option<u8>, cpu: Option<usize>| {
         let mut a: Vec<OsString> = vec![
             "--run-id".into(),
@@ -311,7 +377,7 @@ fn supervise(
     let mut plant_args = common(below(10), opts.cpu);
     plant_args.extend([
         "--scenario".into(),
-        scenario_path.clone().into(),
+        scenario_path.into(),
         "--stale-command-ms".into(),
         opts.stale_command_ms.to_string().into(),
         "--stale-action".into(),
@@ -321,14 +387,14 @@ fn supervise(
     let mut sensor_args = common(below(5), opts.cpu);
     sensor_args.extend([
         "--scenario".into(),
-        scenario_path.clone().into(),
+        scenario_path.into(),
         "--trigger".into(),
         trigger.clone(),
     ]);
     let mut ctrl_args = common(opts.priority, opts.cpu);
     ctrl_args.extend([
         OsString::from("--config"),
-        config_path.clone().into(),
+        config_path.into(),
         "--trigger".into(),
         trigger,
         "--inject-overrun-every".into(),
@@ -344,63 +410,112 @@ fn supervise(
         ctrl_args.push("--inject-overrun-window".into());
         ctrl_args.push(format!("{a}+{l}+{ms}").into());
     }
-    let mk = |name: &'static str, kind, args| ChildProc {
-        name,
-        kind,
-        bin: bins.join(name),
-        args,
-        log: out.join("proc").join(format!("{name}.log")),
-        child: None,
-        instance: 0,
-        instances: Vec::new(),
-        restart_at: None,
-    };
-    // Consumers first, so the first samples find their subscribers.
-    let mut children = [
-        mk("rt-controller", ProcessKind::Controller, ctrl_args),
-        mk("sensors", ProcessKind::Sensors, sensor_args),
-        mk("plant-sim", ProcessKind::Plant, plant_args),
-    ];
-    for c in children.iter_mut() {
-        c.spawn(started)?;
-    }
-    write_run_json(out, env, start_ns, &children)?;
+    [plant_args, sensor_args, ctrl_args]
+}
 
-    let duration = sc.duration_s;
-    let progress = opts.progress.then(|| {
-        let pb = indicatif::ProgressBar::new((duration * 10.0).round() as u64);
-        pb.set_style(
-            indicatif::ProgressStyle::with_template("{spinner} [{elapsed_precise}] {bar:40} {msg}")
-                .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
-        );
-        pb
-    });
-    let mut fatal: Option<String> = None;
-    let mut rt_warned = false;
-    let mut control_seq = 0u64;
-    let mut tick = 0u64;
-    let mut next = now_ns();
-    let mut interrupted_by = None;
-    loop {
-        next += TICK_NS;
-        sleep_until_ns(next);
-        if now_ns() > next + 10 * TICK_NS {
-            next = now_ns();
+/// A run being supervised: its children, the recorder, the control topic and what happened.
+struct Supervision<'a> {
+    opts: &'a RunOptions,
+    env: &'a RunEnv,
+    out: &'a Path,
+    started: &'a Instant,
+    start_ns: u64,
+    // Dropped in this order, the ports before their node.
+    control: Publisher<msgs::Transport, RunControl, ()>,
+    recorder: Recorder,
+    node: msgs::iceoryx2::node::Node<msgs::Transport>,
+    children: [ChildProc; 3],
+    control_seq: u64,
+    fatal: Option<String>,
+    rt_warned: bool,
+    interrupted_by: Option<i32>,
+    progress: Option<indicatif::ProgressBar>,
+}
+
+impl Supervision<'_> {
+    /// The supervisor's 10 ms tick until the run ends, a signal, a fatal child or the hook
+    /// stops it: record, watch and restart the children, the hook, run control, hardening,
+    /// the one real-time warning, progress.
+    fn watch(
+        &mut self,
+        signal: &Arc<AtomicUsize>,
+        mut hook: Option<&mut dyn SuperviseHook>,
+    ) -> Result<()> {
+        let duration = self.opts.scenario.duration_s;
+        let mut tick = 0u64;
+        let mut next = now_ns();
+        loop {
+            next += TICK_NS;
+            sleep_until_ns(next);
+            if now_ns() > next + 10 * TICK_NS {
+                next = now_ns();
+            }
+            tick += 1;
+            self.recorder.poll(false)?;
+            let sig = signal.load(Ordering::Relaxed);
+            if sig != 0 {
+                self.interrupted_by = Some(sig as i32);
+                let t = self.recorder.newest_t;
+                self.recorder
+                    .event(Some(t), format!("signal {sig}: stopping"));
+                break;
+            }
+            let now = now_ns();
+            let scenario_t = (now as f64 - self.start_ns as f64) * 1e-9;
+            let mut died = self.handle_exits(now, scenario_t)?;
+            died |= self.restart_due(now, scenario_t)?;
+            if self.run_hook(&mut hook, scenario_t)? {
+                break;
+            }
+            if died {
+                write_run_json(self.out, self.env, self.start_ns, &self.children)?;
+            }
+            if self.fatal.is_some() {
+                break;
+            }
+            if tick.is_multiple_of(10) {
+                let msg = RunControl {
+                    header: Header::new(self.env.run_id(), self.control_seq, now, now),
+                    start_ns: self.start_ns,
+                    scenario_time_ns: now.saturating_sub(self.start_ns),
+                    stop: 0,
+                    reserved: [0; 7],
+                };
+                self.control_seq += 1;
+                let _ = self.control.send_copy(msg);
+            }
+            if died || (tick < 1000 && tick.is_multiple_of(20)) {
+                // iceoryx2 makes some shared memory world-writable: not in this run.
+                self.env.harden_files();
+            }
+            if !self.rt_warned && scenario_t > 0.5 {
+                self.rt_warned = rt_warning(self.out, &self.children, scenario_t > 5.0);
+            }
+            if let Some(pb) = &self.progress {
+                pb.set_position((self.recorder.newest_t.max(0.0) * 10.0) as u64);
+                pb.set_message(format!(
+                    "t = {:.1} / {duration} s",
+                    self.recorder.newest_t.max(0.0)
+                ));
+            }
+            if scenario_t >= duration + END_MARGIN_S && self.recorder.newest_t >= duration - 1e-9
+                || scenario_t >= duration + 5.0
+            {
+                break;
+            }
         }
-        tick += 1;
-        recorder.poll(false)?;
-        let sig = signal.load(Ordering::Relaxed);
-        if sig != 0 {
-            interrupted_by = Some(sig as i32);
-            recorder.event(Some(recorder.newest_t), format!("signal {sig}: stopping"));
-            break;
+        if let Some(pb) = &self.progress {
+            pb.finish_and_clear();
         }
-        let now = now_ns();
-        let scenario_t = (now as f64 - start_ns as f64) * 1e-9;
-        // Children.
+        Ok(())
+    }
+
+    /// Children that ended: a configuration error is fatal, a crash is restarted after the
+    /// delay while restarts are left. Returns whether any ended.
+    fn handle_exits(&mut self, now: u64, scenario_t: f64) -> Result<bool> {
         let mut died = false;
-        for c in children.iter_mut() {
-            let Some(st) = c.poll_exit(started) else {
+        for c in self.children.iter_mut() {
+            let Some(st) = c.poll_exit(self.started) else {
                 continue;
             };
             died = true;
@@ -411,35 +526,51 @@ fn supervise(
                 c.instance,
                 describe(&st)
             );
-            recorder.event(Some(scenario_t.max(0.0)), what.clone());
+            self.recorder.event(Some(scenario_t.max(0.0)), what.clone());
             if matches!(code, Some(exit::CONFIG) | Some(exit::RT_NOT_GRANTED)) {
-                fatal = Some(format!("{what}\n{}", c.log_tail()));
-            } else if (c.instance as u32) < opts.max_restarts {
+                self.fatal = Some(format!("{what}\n{}", c.log_tail()));
+            } else if (c.instance as u32) < self.opts.max_restarts {
                 // Dead nodes first (the supervisor's job), the replacement after the delay.
-                cleanup_dead_nodes(node.config());
-                c.restart_at = Some(now + opts.restart_delay_ms * 1_000_000);
+                cleanup_dead_nodes(self.node.config());
+                c.restart_at = Some(now + self.opts.restart_delay_ms * 1_000_000);
             } else {
-                fatal = Some(format!(
+                self.fatal = Some(format!(
                     "{what}; no restarts left (--max-restarts {})\n{}",
-                    opts.max_restarts,
+                    self.opts.max_restarts,
                     c.log_tail()
                 ));
             }
         }
-        for c in children.iter_mut() {
+        Ok(died)
+    }
+
+    /// Restarts the children whose restart is due. Returns whether any was.
+    fn restart_due(&mut self, now: u64, scenario_t: f64) -> Result<bool> {
+        let mut died = false;
+        for c in self.children.iter_mut() {
             if c.restart_at.is_some_and(|at| now >= at) {
                 c.restart_at = None;
                 c.instance += 1;
-                c.spawn(started)?;
+                c.spawn(self.started)?;
                 died = true;
-                recorder.event(
+                self.recorder.event(
                     Some(scenario_t.max(0.0)),
                     format!("{} restarted (instance {})", c.name, c.instance),
                 );
             }
         }
+        Ok(died)
+    }
+
+    /// The hook's tick and the signals it asks for. Returns whether it stops the run.
+    fn run_hook(
+        &mut self,
+        hook: &mut Option<&mut dyn SuperviseHook>,
+        scenario_t: f64,
+    ) -> Result<bool> {
         if let Some(h) = hook.as_deref_mut() {
-            let views: Vec<ChildView> = children
+            let views: Vec<ChildView> = self
+                .children
                 .iter()
                 .map(|c| ChildView {
                     name: c.name,
@@ -448,185 +579,157 @@ fn supervise(
                     instance: c.instance,
                 })
                 .collect();
-            let action = h.tick(scenario_t, &mut recorder, &views)?;
+            let action = h.tick(scenario_t, &mut self.recorder, &views)?;
             for (name, sig) in action.signals {
-                if let Some(c) = children.iter().find(|c| c.name == name) {
+                if let Some(c) = self.children.iter().find(|c| c.name == name) {
                     c.signal(sig);
-                    recorder.event(
+                    self.recorder.event(
                         Some(scenario_t.max(0.0)),
                         format!("{name}: signal {sig} sent (fault injection)"),
                     );
                 }
             }
             if action.stop {
-                recorder.event(Some(recorder.newest_t), "stopped by the soak");
-                break;
+                let t = self.recorder.newest_t;
+                self.recorder.event(Some(t), "stopped by the soak");
+                return Ok(true);
             }
         }
-        if died {
-            write_run_json(out, env, start_ns, &children)?;
-        }
-        if fatal.is_some() {
-            break;
-        }
-        if tick.is_multiple_of(10) {
-            let msg = RunControl {
-                header: Header::new(env.run_id(), control_seq, now, now),
-                start_ns,
-                scenario_time_ns: now.saturating_sub(start_ns),
-                stop: 0,
-                reserved: [0; 7],
-            };
-            control_seq += 1;
-            let _ = control.send_copy(msg);
-        }
-        if died || (tick < 1000 && tick.is_multiple_of(20)) {
-            // iceoryx2 makes some shared memory world-writable: not in this run.
-            env.harden_files();
-        }
-        if !rt_warned && scenario_t > 0.5 {
-            rt_warned = rt_warning(out, &children, scenario_t > 5.0);
-        }
-        if let Some(pb) = &progress {
-            pb.set_position((recorder.newest_t.max(0.0) * 10.0) as u64);
-            pb.set_message(format!(
-                "t = {:.1} / {duration} s",
-                recorder.newest_t.max(0.0)
-            ));
-        }
-        if scenario_t >= duration + END_MARGIN_S && recorder.newest_t >= duration - 1e-9
-            || scenario_t >= duration + 5.0
-        {
-            break;
-        }
-    }
-    if let Some(pb) = &progress {
-        pb.finish_and_clear();
+        Ok(false)
     }
 
-    // Stop: tell everybody, then SIGTERM, then SIGKILL stragglers.
-    let now = now_ns();
-    let _ = control.send_copy(RunControl {
-        header: Header::new(env.run_id(), control_seq, now, now),
-        start_ns,
-        scenario_time_ns: now.saturating_sub(start_ns),
-        stop: 1,
-        reserved: [0; 7],
-    });
-    for c in children.iter() {
-        c.signal(libc::SIGTERM);
-    }
-    let deadline = now_ns() + STOP_GRACE_NS;
-    while children.iter().any(|c| c.child.is_some()) && now_ns() < deadline {
-        sleep_until_ns(now_ns() + TICK_NS);
-        recorder.poll(false)?;
-        for c in children.iter_mut() {
-            c.poll_exit(started);
+    /// Stop: tell everybody, then SIGTERM, then SIGKILL stragglers; the recorder's last poll.
+    fn stop_children(&mut self) -> Result<()> {
+        let now = now_ns();
+        let _ = self.control.send_copy(RunControl {
+            header: Header::new(self.env.run_id(), self.control_seq, now, now),
+            start_ns: self.start_ns,
+            scenario_time_ns: now.saturating_sub(self.start_ns),
+            stop: 1,
+            reserved: [0; 7],
+        });
+        for c in self.children.iter() {
+            c.signal(libc::SIGTERM);
         }
-    }
-    for c in children.iter_mut() {
-        if c.child.is_some() {
-            c.signal(libc::SIGKILL);
-            if let Some(mut ch) = c.child.take() {
-                let st = ch.wait();
-                if let (Ok(st), Some(i)) = (st, c.instances.last_mut()) {
-                    i.exit = format!("{} (killed after the stop grace)", describe(&st));
-                    i.wall_end_s = Some(started.elapsed().as_secs_f64());
+        let deadline = now_ns() + STOP_GRACE_NS;
+        while self.children.iter().any(|c| c.child.is_some()) && now_ns() < deadline {
+            sleep_until_ns(now_ns() + TICK_NS);
+            self.recorder.poll(false)?;
+            for c in self.children.iter_mut() {
+                c.poll_exit(self.started);
+            }
+        }
+        for c in self.children.iter_mut() {
+            if c.child.is_some() {
+                c.signal(libc::SIGKILL);
+                if let Some(mut ch) = c.child.take() {
+                    let st = ch.wait();
+                    if let (Ok(st), Some(i)) = (st, c.instances.last_mut()) {
+                        i.exit = format!("{} (killed after the stop grace)", describe(&st));
+                        i.wall_end_s = Some(self.started.elapsed().as_secs_f64());
+                    }
                 }
             }
         }
+        self.recorder.poll(true)?;
+        self.recorder.close()?;
+        Ok(())
     }
-    recorder.poll(true)?;
-    recorder.close()?;
-    let cpu_end = CpuTimes::read();
-    if !rt_warned {
-        rt_warning(out, &children, true);
-    }
-    let wall_time_s = started.elapsed().as_secs_f64();
 
-    // Reports.
-    let mut processes = serde_json::Map::new();
-    let mut topics: BTreeMap<String, BTreeMap<String, Value>> = BTreeMap::new();
-    let mut ground_contacts = 0;
-    for c in &children {
-        let health = recorder.last_health.get(&(c.kind as u8)).map(|h| {
-            json!({
-                "instance": h.instance, "cycles": h.cycles, "misses": h.misses,
-                "overruns": h.overruns, "skipped_periods": h.skipped_periods,
-                "seq_gaps": h.seq_gaps, "rejected": h.rejected, "faults": h.faults,
-                "mode": h.mode, "lateness_p50_ns": h.lateness_p50_ns,
-                "lateness_p99_ns": h.lateness_p99_ns, "lateness_max_ns": h.lateness_max_ns,
-            })
-        });
-        let (entry, t) = timing::process_entry(out, c.name, &c.instances, health);
-        if c.kind == ProcessKind::Plant {
-            ground_contacts = entry["extra"]
-                .as_array()
-                .map(|a| a.iter().filter_map(|x| x["ground_contacts"].as_u64()).sum())
-                .unwrap_or(0);
+    /// summary.json, timing.json and the outcome.
+    fn reports(self, cpu_start: Option<CpuTimes>, cpu_end: Option<CpuTimes>) -> Result<RunOutcome> {
+        let sc = &self.opts.scenario;
+        let wall_time_s = self.started.elapsed().as_secs_f64();
+        // Reports.
+        let mut processes = serde_json::Map::new();
+        let mut topics: BTreeMap<String, BTreeMap<String, Value>> = BTreeMap::new();
+        let mut ground_contacts = 0;
+        for c in &self.children {
+            let health = self.recorder.last_health.get(&(c.kind as u8)).map(|h| {
+                json!({
+                    "instance": h.instance, "cycles": h.cycles, "misses": h.misses,
+                    "overruns": h.overruns, "skipped_periods": h.skipped_periods,
+                    "seq_gaps": h.seq_gaps, "rejected": h.rejected, "faults": h.faults,
+                    "mode": h.mode, "lateness_p50_ns": h.lateness_p50_ns,
+                    "lateness_p99_ns": h.lateness_p99_ns, "lateness_max_ns": h.lateness_max_ns,
+                })
+            });
+            let (entry, t) = timing::process_entry(self.out, c.name, &c.instances, health);
+            if c.kind == ProcessKind::Plant {
+                ground_contacts = entry["extra"]
+                    .as_array()
+                    .map(|a| a.iter().filter_map(|x| x["ground_contacts"].as_u64()).sum())
+                    .unwrap_or(0);
+            }
+            for (topic, stats) in t {
+                topics
+                    .entry(topic)
+                    .or_default()
+                    .insert(c.name.to_string(), stats);
+            }
+            processes.insert(c.name.to_string(), entry);
         }
-        for (topic, stats) in t {
+        let sensor_to_actuator = timing::sensor_to_actuator(&processes);
+        for (topic, stats) in self.recorder.topic_stats() {
             topics
                 .entry(topic)
                 .or_default()
-                .insert(c.name.to_string(), stats);
+                .insert("quadctl".to_string(), serde_json::to_value(stats)?);
         }
-        processes.insert(c.name.to_string(), entry);
+        let record = self.recorder.record_of(wall_time_s, ground_contacts);
+        let mut controllers = BTreeMap::new();
+        controllers.insert(
+            self.opts.controller.name().to_string(),
+            ControllerSummary::from_record(&record),
+        );
+        let summary = RunSummary {
+            scenario: sc.name.clone(),
+            duration_s: sc.duration_s,
+            seed: sc.seed,
+            wall_time_s,
+            controllers,
+        };
+        report::write_summary(self.out, &summary)?;
+        let timing = json!({
+            "run_id": format!("0x{:016x}", self.env.run_id()),
+            "prefix": self.env.prefix(),
+            "scenario": sc.name,
+            "controller": self.opts.controller.name(),
+            "sensors": sc.sensors.profile.name(),
+            "duration_s": sc.duration_s,
+            "start_ns": self.start_ns,
+            "wall_time_s": wall_time_s,
+            "interrupted_by_signal": self.interrupted_by,
+            "fatal": self.fatal,
+            "host": timing::steal(cpu_start, cpu_end),
+            "processes": processes,
+            "sensor_to_actuator": sensor_to_actuator,
+            "topics": topics,
+            "recorder": self.recorder.stats,
+            "events": self.recorder.events,
+        });
+        report::write_atomic(
+            self.out,
+            "timing.json",
+            &serde_json::to_vec_pretty(&timing)?,
+        )?;
+        let (out, interrupted_by, fatal) =
+            (self.out.to_path_buf(), self.interrupted_by, self.fatal);
+        drop(self.control);
+        drop(self.recorder);
+        drop(self.node);
+        if let Some(f) = fatal {
+            bail!("{f}");
+        }
+        let table = table(&summary, &timing);
+        Ok(RunOutcome {
+            out_dir: out,
+            interrupted_by,
+            summary,
+            timing,
+            table,
+        })
     }
-    let sensor_to_actuator = timing::sensor_to_actuator(&processes);
-    for (topic, stats) in recorder.topic_stats() {
-        topics
-            .entry(topic)
-            .or_default()
-            .insert("quadctl".to_string(), serde_json::to_value(stats)?);
-    }
-    let record = recorder.record_of(wall_time_s, ground_contacts);
-    let mut controllers = BTreeMap::new();
-    controllers.insert(
-        opts.controller.name().to_string(),
-        ControllerSummary::from_record(&record),
-    );
-    let summary = RunSummary {
-        scenario: sc.name.clone(),
-        duration_s: sc.duration_s,
-        seed: sc.seed,
-        wall_time_s,
-        controllers,
-    };
-    report::write_summary(out, &summary)?;
-    let timing = json!({
-        "run_id": format!("0x{:016x}", env.run_id()),
-        "prefix": env.prefix(),
-        "scenario": sc.name,
-        "controller": opts.controller.name(),
-        "sensors": sc.sensors.profile.name(),
-        "duration_s": sc.duration_s,
-        "start_ns": start_ns,
-        "wall_time_s": wall_time_s,
-        "interrupted_by_signal": interrupted_by,
-        "fatal": fatal,
-        "host": timing::steal(cpu_start, cpu_end),
-        "processes": processes,
-        "sensor_to_actuator": sensor_to_actuator,
-        "topics": topics,
-        "recorder": recorder.stats,
-        "events": recorder.events,
-    });
-    report::write_atomic(out, "timing.json", &serde_json::to_vec_pretty(&timing)?)?;
-    drop(control);
-    drop(recorder);
-    drop(node);
-    if let Some(f) = fatal {
-        bail!("{f}");
-    }
-    let table = table(&summary, &timing);
-    Ok(RunOutcome {
-        out_dir: out.to_path_buf(),
-        interrupted_by,
-        summary,
-        timing,
-        table,
-    })
 }
 
 /// Prints one warning for the whole run when real-time treatment was not granted to some

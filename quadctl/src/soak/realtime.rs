@@ -563,132 +563,23 @@ impl RtSoak {
             let fs_deadline = at + 4.0 * period;
             let recover_by = at + p.f.duration + self.restart_delay_s + KILL_RECOVERY_S;
             let evidence_by = p.out.ended_at.unwrap_or(at) + EVIDENCE_S;
-            for c in &mut p.out.checks {
-                if c.ok.is_some() {
-                    continue;
-                }
-                match c.what.as_str() {
-                    "restarted" => {
-                        if instance > p.instance_before {
-                            c.set(true, format!("instance {instance}"));
-                        } else if end || t > recover_by {
-                            c.set(false, format!("still instance {instance} at {t:.2} s"));
-                        }
-                    }
-                    "imu-stale failsafe within 3 periods" => {
-                        if let Some(m) = p.missed_deadline_at {
-                            c.set(
-                                false,
-                                format!("cycle at {m:.3} s (deadline {fs_deadline:.3}) without it"),
-                            );
-                        } else if let Some(f) = p.failsafe_at {
-                            c.set(
-                                true,
-                                format!(
-                                    "at {f:.3} s (deadline {fs_deadline:.3} s, controller time)"
-                                ),
-                            );
-                        } else if end {
-                            c.set(false, "no failsafe seen");
-                        }
-                    }
-                    "failsafe left on fresh valid data" => {
-                        if let Some(l) = p.failsafe_left_at {
-                            c.set(l <= recover_by, format!("at {l:.3} s (by {recover_by:.3})"));
-                        } else if end || t > recover_by + 1.0 {
-                            c.set(false, format!("still in failsafe at {t:.2} s"));
-                        }
-                    }
-                    "back on track" => {
-                        if let Some((ts, e)) = p.tracking_at_recovery {
-                            c.set(
-                                e < bound,
-                                format!(
-                                    "|position − χ1| = {e:.3} m at {ts:.2} s (bound {bound} m)"
-                                ),
-                            );
-                        } else if end {
-                            c.set(false, format!("no sample at or after {recover_by:.2} s"));
-                        }
-                    }
-                    "controller resumed" => {
-                        if let Some(r) = p.resumed_at {
-                            c.set(true, format!("first cycle after SIGCONT at {r:.3} s"));
-                        } else if end || t > evidence_by + 2.0 {
-                            c.set(false, "no controller cycle after SIGCONT");
-                        }
-                    }
-                    "boundaries skipped and gaps counted" if t > evidence_by || end => {
-                        if let (Some(b), Some(h)) = (p.health_before, health) {
-                            if h.instance == b.instance && h.header.stamp_ns > b.header.stamp_ns {
-                                let skipped = h.skipped_periods.saturating_sub(b.skipped_periods);
-                                let gaps = h.seq_gaps.saturating_sub(b.seq_gaps);
-                                c.set(
-                                    skipped >= 1,
-                                    format!(
-                                        "{skipped} periods skipped, {gaps} input sequence gaps"
-                                    ),
-                                );
-                            } else if end {
-                                c.set(false, "no controller health after the stop");
-                            }
-                        } else if end {
-                            c.set(false, "no controller health");
-                        }
-                    }
-                    "deadline misses counted" if t > evidence_by || end => {
-                        if let (Some(b), Some(h)) = (p.health_before, health) {
-                            let misses = if h.instance == b.instance {
-                                h.misses.saturating_sub(b.misses)
-                            } else {
-                                h.misses
-                            };
-                            if misses >= 1 || end {
-                                c.set(misses >= 1, format!("{misses} misses"));
-                            }
-                        } else if end {
-                            c.set(false, "no controller health");
-                        }
-                    }
-                    "escalation to failsafe" => {
-                        let by = p.f.t + p.f.duration + 1.0;
-                        if let Some(e) = p.escalation_at {
-                            c.set(e <= by, format!("deadline-escalation failsafe at {e:.3} s"));
-                        } else if end || t > by + 1.0 {
-                            c.set(false, "no deadline-escalation failsafe");
-                        }
-                    }
-                    "plant stale-command action while stopped" => {
-                        // Exact times from the plant's report at the end.
-                        if let Some(tm) = timing {
-                            let times: Vec<f64> = tm["processes"]["plant-sim"]["extra"]
-                                .as_array()
-                                .map(|a| {
-                                    a.iter()
-                                        .filter_map(|x| x["stale_at_s"].as_array())
-                                        .flatten()
-                                        .filter_map(Value::as_f64)
-                                        .collect()
-                                })
-                                .unwrap_or_default();
-                            let upto = p.out.ended_at.unwrap_or(at) + 0.1;
-                            let hit = times.iter().copied().find(|x| *x >= at && *x <= upto);
-                            match hit {
-                                Some(x) => c.set(true, format!("at {x:.3} s")),
-                                None => c.set(
-                                    false,
-                                    format!(
-                                        "none in [{at:.3}, {upto:.3}] (plant stale at {times:?})"
-                                    ),
-                                ),
-                            }
-                        } else if end {
-                            c.set(false, "no timing.json (run failed)");
-                        }
-                    }
-                    _ => {}
-                }
+            let j = Judgement {
+                t,
+                end,
+                bound,
+                health,
+                instance,
+                fs_deadline,
+                recover_by,
+                evidence_by,
+                timing,
+                at,
+            };
+            let mut checks = std::mem::take(&mut p.out.checks);
+            for c in checks.iter_mut().filter(|c| c.ok.is_none()) {
+                decide(c, p, &j);
             }
+            p.out.checks = checks;
             p.evidence_done = p.out.checks.iter().all(|c| c.ok.is_some());
             p.out.ok = p.evidence_done && p.out.checks.iter().all(|c| c.ok == Some(true));
         }
@@ -1209,6 +1100,153 @@ pub fn progress_line(w: &RtWindow, r: &RtSoakReport, duration: f64) -> String {
         r.base.unexpected_failsafes,
         r.base.violations_total
     )
+}
+
+/// What a fault's checks are judged against at one moment.
+struct Judgement<'a> {
+    t: f64,
+    end: bool,
+    bound: f64,
+    health: Option<HealthStats>,
+    instance: u64,
+    fs_deadline: f64,
+    recover_by: f64,
+    evidence_by: f64,
+    timing: Option<&'a Value>,
+    at: f64,
+}
+
+/// The plant's stale-command action while the controller was stopped, from the exact times
+/// in the plant's report (timing.json, at the end).
+fn plant_stale_check(c: &mut Check, p: &PendingFault, at: f64, end: bool, timing: Option<&Value>) {
+    // Exact times from the plant's report at the end.
+    if let Some(tm) = timing {
+        let times: Vec<f64> = tm["processes"]["plant-sim"]["extra"]
+            .as_array()
+            .map(|a| {
+                a.iter()
+                    .filter_map(|x| x["stale_at_s"].as_array())
+                    .flatten()
+                    .filter_map(Value::as_f64)
+                    .collect()
+            })
+            .unwrap_or_default();
+        let upto = p.out.ended_at.unwrap_or(at) + 0.1;
+        let hit = times.iter().copied().find(|x| *x >= at && *x <= upto);
+        match hit {
+            Some(x) => c.set(true, format!("at {x:.3} s")),
+            None => c.set(
+                false,
+                format!("none in [{at:.3}, {upto:.3}] (plant stale at {times:?})"),
+            ),
+        }
+    } else if end {
+        c.set(false, "no timing.json (run failed)");
+    }
+}
+
+/// Decides one open check of a process fault, if the evidence so far allows.
+fn decide(c: &mut Check, p: &PendingFault, j: &Judgement) {
+    let Judgement {
+        t,
+        end,
+        bound,
+        health,
+        instance,
+        fs_deadline,
+        recover_by,
+        evidence_by,
+        timing,
+        at,
+    } = *j;
+    match c.what.as_str() {
+        "restarted" => {
+            if instance > p.instance_before {
+                c.set(true, format!("instance {instance}"));
+            } else if end || t > recover_by {
+                c.set(false, format!("still instance {instance} at {t:.2} s"));
+            }
+        }
+        "imu-stale failsafe within 3 periods" => {
+            if let Some(m) = p.missed_deadline_at {
+                c.set(
+                    false,
+                    format!("cycle at {m:.3} s (deadline {fs_deadline:.3}) without it"),
+                );
+            } else if let Some(f) = p.failsafe_at {
+                c.set(
+                    true,
+                    format!("at {f:.3} s (deadline {fs_deadline:.3} s, controller time)"),
+                );
+            } else if end {
+                c.set(false, "no failsafe seen");
+            }
+        }
+        "failsafe left on fresh valid data" => {
+            if let Some(l) = p.failsafe_left_at {
+                c.set(l <= recover_by, format!("at {l:.3} s (by {recover_by:.3})"));
+            } else if end || t > recover_by + 1.0 {
+                c.set(false, format!("still in failsafe at {t:.2} s"));
+            }
+        }
+        "back on track" => {
+            if let Some((ts, e)) = p.tracking_at_recovery {
+                c.set(
+                    e < bound,
+                    format!("|position − χ1| = {e:.3} m at {ts:.2} s (bound {bound} m)"),
+                );
+            } else if end {
+                c.set(false, format!("no sample at or after {recover_by:.2} s"));
+            }
+        }
+        "controller resumed" => {
+            if let Some(r) = p.resumed_at {
+                c.set(true, format!("first cycle after SIGCONT at {r:.3} s"));
+            } else if end || t > evidence_by + 2.0 {
+                c.set(false, "no controller cycle after SIGCONT");
+            }
+        }
+        "boundaries skipped and gaps counted" if t > evidence_by || end => {
+            if let (Some(b), Some(h)) = (p.health_before, health) {
+                if h.instance == b.instance && h.header.stamp_ns > b.header.stamp_ns {
+                    let skipped = h.skipped_periods.saturating_sub(b.skipped_periods);
+                    let gaps = h.seq_gaps.saturating_sub(b.seq_gaps);
+                    c.set(
+                        skipped >= 1,
+                        format!("{skipped} periods skipped, {gaps} input sequence gaps"),
+                    );
+                } else if end {
+                    c.set(false, "no controller health after the stop");
+                }
+            } else if end {
+                c.set(false, "no controller health");
+            }
+        }
+        "deadline misses counted" if t > evidence_by || end => {
+            if let (Some(b), Some(h)) = (p.health_before, health) {
+                let misses = if h.instance == b.instance {
+                    h.misses.saturating_sub(b.misses)
+                } else {
+                    h.misses
+                };
+                if misses >= 1 || end {
+                    c.set(misses >= 1, format!("{misses} misses"));
+                }
+            } else if end {
+                c.set(false, "no controller health");
+            }
+        }
+        "escalation to failsafe" => {
+            let by = p.f.t + p.f.duration + 1.0;
+            if let Some(e) = p.escalation_at {
+                c.set(e <= by, format!("deadline-escalation failsafe at {e:.3} s"));
+            } else if end || t > by + 1.0 {
+                c.set(false, "no deadline-escalation failsafe");
+            }
+        }
+        "plant stale-command action while stopped" => plant_stale_check(c, p, at, end, timing),
+        _ => {}
+    }
 }
 
 #[cfg(test)]
