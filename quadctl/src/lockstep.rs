@@ -27,16 +27,6 @@ use scenario::Scenario;
 use sensors::{wire, SensorEvent, SensorProfile, SensorStage};
 use std::time::Instant;
 
-/// How the lockstep runner drives the controller (see the module documentation).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub enum LockstepMode {
-    /// Estimator and control law composed directly (no failsafe).
-    #[default]
-    Direct,
-    /// The controller process's [`ControllerTask`] in simulated time.
-    Task,
-}
-
 /// Simulated CLOCK_MONOTONIC instant of scenario time 0 (any non-zero value: an unstamped
 /// message is refused).
 pub const SIM_START_NS: u64 = 1_000_000_000;

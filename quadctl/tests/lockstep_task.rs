@@ -197,7 +197,7 @@ fn imu_saturated_is_rejected_goes_stale_and_enters_the_failsafe_in_time() {
 /// Failsafe left after the fault once the data is fresh and valid, and tracking back, for a
 /// 0.5 s loss (a 2 s loss is flown blind with equal rotor forces and the paper's aerodynamic
 /// moments tumble the vehicle into the ground: physically lost, not a recovery to expect).
-/// What it takes (rt-controller/src/estimator): the outage widens the observer's covariance
+/// What it takes (control-core/src/estimator): the outage widens the observer's covariance
 /// (position, velocity and bias, also on the buffered states); the held samples only coast the
 /// attitude; for 5 s after the outage persistent refusals re-open the gate and the gyro-bias
 /// integral is frozen (the large tilt error's corrections would wind it up).
