@@ -74,9 +74,10 @@ fn pass(
     let params = scenario.vehicle;
     let step = scenario.plant.step_s;
     let mut plant = scenario.plant();
-    let ctrl_steps = scenario::steps_of(design.period, step, "controller.rate_hz")?;
+    let ctrl_steps = quad_config::steps_per(design.period, step, "controller.rate_hz")? as usize;
     let imu_cfg = scenario.sensors.imu_config();
-    let imu_steps = scenario::steps_of(1.0 / imu_cfg.rate_hz, step, "sensors.imu.rate_hz")?;
+    let imu_steps =
+        quad_config::steps_per(1.0 / imu_cfg.rate_hz, step, "sensors.imu.rate_hz")? as usize;
     let mag = Vector3::from_column_slice(&imu_cfg.mag_field_ned);
     let p0 = Vector3::from_column_slice(&scenario.initial.position);
     let gps_cfg = scenario.sensors.gps_config();

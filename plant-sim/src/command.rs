@@ -25,6 +25,50 @@ pub enum StaleAction {
     Hover,
 }
 
+impl StaleAction {
+    pub fn name(self) -> &'static str {
+        match self {
+            StaleAction::Cut => "cut",
+            StaleAction::Hold => "hold",
+            StaleAction::Hover => "hover",
+        }
+    }
+}
+
+/// `[realtime.stale_command]`: when the plant calls the newest motor command stale and what
+/// it flies then.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct StaleCommand {
+    /// A command older than this is stale (ms).
+    pub after_ms: f64,
+    pub action: StaleAction,
+}
+
+impl Default for StaleCommand {
+    fn default() -> Self {
+        Self {
+            after_ms: 50.0,
+            action: StaleAction::Cut,
+        }
+    }
+}
+
+impl StaleCommand {
+    pub fn validate(&self) -> Result<(), quad_config::ConfigError> {
+        let a = self.after_ms;
+        if !(a.is_finite() && a > 0.0 && a <= 10_000.0) {
+            return Err(quad_config::ConfigError::new(
+                "realtime.stale_command.after_ms",
+                a,
+                "out of range",
+                "0 < after_ms <= 10000",
+            ));
+        }
+        Ok(())
+    }
+}
+
 /// The newest valid command, as the policy needs it.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Command {

@@ -4,9 +4,11 @@
 //! not the plant's business and are ignored here.
 
 use crate::airframe::Airframe;
+use crate::command::StaleCommand;
 use crate::disturbance::{Disturbance, DisturbanceSchedule};
 use crate::dynamics;
 use crate::plant::Plant;
+use rt_runtime::ProcessRealtime;
 use serde::{Deserialize, Serialize};
 
 /// `[plant]`: the integrator.
@@ -36,12 +38,39 @@ pub struct PlantSetup {
     pub disturbances: Vec<Disturbance>,
     #[serde(default)]
     pub mission_period_s: Option<f64>,
+    #[serde(default)]
+    pub realtime: PlantRealtime,
+}
+
+/// The plant's part of `[realtime]`: its own table and the stale-command policy (other keys are
+/// the other processes').
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+pub struct PlantRealtime {
+    #[serde(default = "ProcessRealtime::plant")]
+    pub plant: ProcessRealtime,
+    #[serde(default)]
+    pub stale_command: StaleCommand,
+}
+
+impl Default for PlantRealtime {
+    fn default() -> Self {
+        Self {
+            plant: ProcessRealtime::plant(),
+            stale_command: StaleCommand::default(),
+        }
+    }
 }
 
 impl PlantSetup {
     /// Reads the plant's sections of a scenario file's text.
     pub fn from_toml_str(text: &str) -> Result<Self, String> {
-        toml::from_str(text).map_err(|e| e.to_string())
+        let s: Self = toml::from_str(text).map_err(|e| e.to_string())?;
+        quad_config::check_plant_step(s.plant.step_s).map_err(|e| e.to_string())?;
+        s.realtime
+            .stale_command
+            .validate()
+            .map_err(|e| e.to_string())?;
+        Ok(s)
     }
 
     /// The plant at the initial condition, time 0.

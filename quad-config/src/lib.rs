@@ -29,3 +29,31 @@ impl ConfigError {
         }
     }
 }
+/// The plant step every process and lockstep integrate with: `0 < step_s <= 0.1` s.
+pub fn check_plant_step(step_s: f64) -> Result<(), ConfigError> {
+    if step_s.is_finite() && step_s > 0.0 && step_s <= 0.1 {
+        Ok(())
+    } else {
+        Err(ConfigError::new(
+            "plant.step_s",
+            step_s,
+            "out of range",
+            "0 < step_s <= 0.1",
+        ))
+    }
+}
+
+/// Plant steps in one `period` of `step` seconds, refused (naming `field`) unless a whole
+/// number >= 1: every process and the lockstep loop cut time into the same plant steps.
+pub fn steps_per(period: f64, step: f64, field: &str) -> Result<u64, ConfigError> {
+    let n = period / step;
+    if !(n.is_finite() && (n - n.round()).abs() <= 1e-6 && n.round() >= 1.0) {
+        return Err(ConfigError::new(
+            field,
+            period,
+            format!("must be a whole number of plant steps ({step} s)"),
+            "period = n * plant.step_s",
+        ));
+    }
+    Ok(n.round() as u64)
+}

@@ -21,7 +21,7 @@ use msgs::{GpsSample, ImuSample, Inbox, MotorCommand, MotorMode, StateMeasuremen
 use nalgebra::Vector3;
 use plant_sim::dynamics;
 use plant_sim::Plant;
-use rt_controller::node::{DEFAULT_PHASE_US, MAX_INPUT_AGE_NS};
+use rt_controller::node::MAX_INPUT_AGE_NS;
 use rt_controller::task::{ControllerTask, CycleInput, CycleOutput};
 use scenario::Scenario;
 use sensors::{wire, SensorEvent, SensorProfile, SensorStage};
@@ -209,7 +209,8 @@ impl Lockstep {
         let design = scenario.design()?;
         let params = scenario.vehicle;
         let step = scenario.plant.step_s;
-        let ctrl_steps = scenario::steps_of(design.period, step, "controller.rate_hz")?;
+        let ctrl_steps =
+            quad_config::steps_per(design.period, step, "controller.rate_hz")? as usize;
         let faults = sensors::faults::FaultSchedule {
             faults: scenario.faults.clone(),
         };
@@ -241,7 +242,7 @@ impl Lockstep {
             period_ns: task.period_ns(),
             task,
             step_ns,
-            phase_ns: DEFAULT_PHASE_US * 1_000,
+            phase_ns: scenario.realtime.controller.phase_us * 1_000,
             imu_in: Inbox::new(SIM_RUN_ID),
             gps_in: Inbox::new(SIM_RUN_ID),
             meas_in: Inbox::new(SIM_RUN_ID),

@@ -6,4 +6,5 @@
 
 pub mod node;
 pub mod process;
+pub mod realtime;
 pub mod task;

@@ -20,7 +20,7 @@ use msgs::{
     StateMeasurement, Topic,
 };
 use rt_runtime::process::TopicStats;
-use rt_runtime::{now_ns, sleep_until_ns, wait_readable, Arrival, Readiness, Wake};
+use rt_runtime::{now_ns, sleep_until_ns, wait_for_arrival, Arrival, ArrivalSource, Wake};
 
 /// Capacity of each drain buffer: the topic's subscriber buffer, so one drain empties it.
 const IMU_CAP: usize = 64;
@@ -28,12 +28,7 @@ const GPS_CAP: usize = 16;
 const MEAS_CAP: usize = 64;
 /// A stamp older than this is refused outright (the failsafe reacts to the age long before).
 pub const MAX_INPUT_AGE_NS: u64 = 1_000_000_000;
-/// Default offset of the controller's cycle boundaries after the plant's (µs): the sensors have
-/// published the boundary's samples by then. The lockstep runner's task-driven mode schedules
-/// its cycles with the same offset.
-pub const DEFAULT_PHASE_US: u64 = 600;
-/// Default wait for a late sample after the scheduled start, and the poll step of that wait.
-pub const DEFAULT_GRACE_NS: u64 = 2_500_000;
+/// The poll step of a time-triggered cycle's wait for a late sample.
 const GRACE_POLL_NS: u64 = 200_000;
 
 fn drain<S: Service, M: Message + Default, const N: usize>(
@@ -108,7 +103,7 @@ where
             imu_buf: Drained::default(),
             gps_buf: Drained::default(),
             meas_buf: Drained::default(),
-            grace_ns: DEFAULT_GRACE_NS,
+            grace_ns: crate::realtime::DEFAULT_IMU_GRACE_US * 1_000,
             grace_polls: 0,
             send_errors: 0,
             receive_errors: 0,
@@ -215,48 +210,16 @@ where
     pub fn wait_for_input(
         &mut self,
         source: MeasurementSource,
-        mut deadline_ns: u64,
+        deadline_ns: u64,
     ) -> Option<Arrival> {
-        loop {
-            let now = (self.clock)();
-            self.drain_all(source, now);
-            let newest = match source {
-                MeasurementSource::Estimator => self.imu_buf.as_slice().last().map(|m| m.header),
-                MeasurementSource::Truth => self.meas_buf.as_slice().last().map(|m| m.header),
-            };
-            let listener = match source {
-                MeasurementSource::Estimator => &self.imu_listener,
-                MeasurementSource::Truth => &self.meas_listener,
-            };
-            if let Some(h) = newest {
-                // Notifications of what was just drained would only wake the next wait.
-                let _ = listener.try_wait(|_| {});
-                return Some(Arrival {
-                    stamp_ns: h.stamp_ns,
-                    publish_ns: h.publish_ns,
-                });
-            }
-            if now >= deadline_ns {
-                return None;
-            }
-            // SAFETY: the listener's own descriptor, alive as long as the listener.
-            let fd = unsafe { listener.file_descriptor().native_handle() };
-            match wait_readable(fd, deadline_ns - now) {
-                // Woken: consume the notifications, drain and look again (a notification of a
-                // sample drained before wakes too).
-                Readiness::Readable => {
-                    let _ = listener.try_wait(|_| {});
-                }
-                // The deadline passed: one last look, then the cycle runs without it.
-                Readiness::TimedOut => deadline_ns = 0,
-                Readiness::Failed => {
-                    // A broken event channel must not turn into a spin: wait out the deadline.
-                    self.wait_errors += 1;
-                    sleep_until_ns(now_ns() + (deadline_ns - now));
-                    deadline_ns = 0;
-                }
-            }
-        }
+        let mut errors = self.wait_errors;
+        let arrival = wait_for_arrival(
+            &mut Waiting { node: self, source },
+            deadline_ns,
+            &mut errors,
+        );
+        self.wait_errors = errors;
+        arrival
     }
 
     /// Publishes the motor command and the telemetry of a cycle.
@@ -300,5 +263,50 @@ where
             (Topic::Gps, TopicStats::of(&self.gps)),
             (Topic::Measured, TopicStats::of(&self.measured)),
         ]
+    }
+}
+
+/// The controller's input while it waits: the IMU (with the GPS drained along) or the sampled
+/// truth, by the task's measurement source.
+struct Waiting<'a, S: Service> {
+    node: &'a mut ControllerNode<S>,
+    source: MeasurementSource,
+}
+
+impl<S: Service> ArrivalSource for Waiting<'_, S>
+where
+    Listener<S>: FileDescriptorBased,
+{
+    fn drain_newest(&mut self, now_ns: u64) -> Option<Arrival> {
+        self.node.drain_all(self.source, now_ns);
+        let newest = match self.source {
+            MeasurementSource::Estimator => self.node.imu_buf.as_slice().last().map(|m| m.header),
+            MeasurementSource::Truth => self.node.meas_buf.as_slice().last().map(|m| m.header),
+        };
+        newest.map(|h| Arrival {
+            stamp_ns: h.stamp_ns,
+            publish_ns: h.publish_ns,
+        })
+    }
+
+    fn event_fd(&self) -> i32 {
+        let listener = match self.source {
+            MeasurementSource::Estimator => &self.node.imu_listener,
+            MeasurementSource::Truth => &self.node.meas_listener,
+        };
+        // SAFETY: the listener's own descriptor, alive as long as the listener.
+        unsafe { listener.file_descriptor().native_handle() }
+    }
+
+    fn consume_events(&mut self) {
+        let listener = match self.source {
+            MeasurementSource::Estimator => &self.node.imu_listener,
+            MeasurementSource::Truth => &self.node.meas_listener,
+        };
+        let _ = listener.try_wait(|_| {});
+    }
+
+    fn clock_ns(&self) -> u64 {
+        (self.node.clock)()
     }
 }

@@ -12,6 +12,7 @@ pub mod cycle;
 pub mod monitor;
 pub mod overrun;
 pub mod process;
+pub mod realtime;
 pub mod setup;
 pub mod shell;
 pub mod timer;
@@ -24,6 +25,9 @@ pub use monitor::{
     MonitorCounters, MonitorReport,
 };
 pub use overrun::OverrunInjector;
+pub use realtime::{CpuPin, OverrunWindow, ProcessRealtime};
 pub use setup::{apply, apply_with, PrivilegeMode, RtStatus, SIMULATE_EPERM_ENV};
 pub use timer::{now_ns, sleep_until_ns, PeriodicTimer, Wake};
-pub use trigger::{wait_readable, Arrival, DataTrigger, Readiness, TriggerMode};
+pub use trigger::{
+    wait_for_arrival, wait_readable, Arrival, ArrivalSource, DataTrigger, Readiness, TriggerMode,
+};

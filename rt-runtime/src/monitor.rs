@@ -17,7 +17,7 @@ pub const HIST_HIGH_NS: u64 = 60_000_000_000;
 pub const HIST_SIGFIG: u8 = 3;
 
 /// What to do when misses keep coming.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "snake_case")]
 pub enum EscalationAction {
     /// Report and go on (benches, soak runs).

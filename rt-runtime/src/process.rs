@@ -3,10 +3,8 @@
 //! real-time set-up, health messages and the report files. Nothing here runs inside a loop
 //! body except [`StopFlag::is_set`] (an atomic load) and [`health`] (plain arithmetic).
 
-use crate::{
-    EscalationAction, MonitorConfig, MonitorCounters, MonitorReport, OverrunInjector,
-    PeriodicTimer, RtConfig, RtError, RtLoop, RtStatus,
-};
+use crate::realtime::ProcessRealtime;
+use crate::{MonitorCounters, MonitorReport, PeriodicTimer, RtError, RtLoop, RtStatus};
 use msgs::{Header, HealthStats, ProcessKind, RunEnv};
 use serde::Serialize;
 use std::path::{Path, PathBuf};
@@ -27,7 +25,9 @@ pub mod exit {
     pub const ORPHANED: i32 = 5;
 }
 
-/// What every child gets from the supervisor on its command line.
+/// What every child gets from the supervisor on its command line: ids and paths only. The
+/// rest (priorities, CPUs, deadlines, escalation, the stale policies, injected overruns) is
+/// in the run's effective scenario, `--scenario`, where each process reads its own sections.
 #[derive(Debug, Clone, clap::Args)]
 pub struct ChildArgs {
     /// Run id (every message carries it; others are refused).
@@ -45,65 +45,16 @@ pub struct ChildArgs {
     /// Run directory: reports go to `<run-dir>/proc/`.
     #[arg(long)]
     pub run_dir: PathBuf,
+    /// The run's effective scenario (TOML, with its `[realtime]` section complete), written
+    /// by the supervisor into the run directory.
+    #[arg(long)]
+    pub scenario: PathBuf,
     /// Which start of this process this is (0 = first).
     #[arg(long, default_value_t = 0)]
     pub instance: u64,
-    /// SCHED_FIFO priority 1..=99 of the loop thread (unset: SCHED_OTHER).
-    #[arg(long, value_parser = clap::value_parser!(u8).range(1..=99))]
-    pub priority: Option<u8>,
-    /// CPU to pin the loop thread to.
-    #[arg(long)]
-    pub cpu: Option<usize>,
-    /// mlockall the process.
-    #[arg(long)]
-    pub lock_memory: bool,
-    /// Exit (code 3) instead of warning when real-time treatment is not granted.
-    #[arg(long)]
-    pub require_rt: bool,
     /// Exit when the parent is not this process (the supervisor died before we started).
     #[arg(long)]
     pub supervisor_pid: Option<i32>,
-    /// Every N-th cycle sleeps past the next period boundary (0 = never).
-    #[arg(long, default_value_t = 0)]
-    pub inject_overrun_every: u64,
-    /// Overrun while the scenario time is in START+LEN (s), each cycle ending MS ms past
-    /// the next boundary (0 = a tenth of the period): `START+LEN+MS`, repeatable (at most 8).
-    #[arg(long = "inject-overrun-window", value_parser = parse_overrun_window)]
-    pub inject_overrun_windows: Vec<(f64, f64, f64)>,
-    /// Deadline as a share of the period.
-    #[arg(long, default_value_t = 0.5)]
-    pub deadline_fraction: f64,
-    /// Consecutive misses that escalate.
-    #[arg(long, default_value_t = 3)]
-    pub escalate_after: u32,
-    /// What an escalation does: warn or failsafe.
-    #[arg(long, default_value = "failsafe", value_parser = ["warn", "failsafe"])]
-    pub escalation: String,
-}
-
-/// `START+LEN+MS` (s, s, ms) with START >= 0, 0 < LEN <= 60 and 0 <= MS <= 1000.
-pub fn parse_overrun_window(s: &str) -> Result<(f64, f64, f64), String> {
-    let err = || {
-        format!("overrun window `{s}`: expected START+LEN+MS with START >= 0 s, 0 < LEN <= 60 s and 0 <= MS <= 1000 ms")
-    };
-    let v: Vec<f64> = s
-        .split('+')
-        .map(|x| x.trim().parse::<f64>().map_err(|_| err()))
-        .collect::<Result<_, _>>()?;
-    match v[..] {
-        [a, l, ms]
-            if a.is_finite()
-                && a >= 0.0
-                && l.is_finite()
-                && l > 0.0
-                && l <= 60.0
-                && ms.is_finite()
-                && (0.0..=1000.0).contains(&ms) =>
-        {
-            Ok((a, l, ms))
-        }
-        _ => Err(err()),
-    }
 }
 
 fn parse_u64(s: &str) -> Result<u64, String> {
@@ -119,72 +70,33 @@ impl ChildArgs {
         RunEnv::new(self.run_id, &self.prefix, &self.ipc_root)
     }
 
-    pub fn rt_config(&self) -> RtConfig {
-        RtConfig {
-            priority: self.priority,
-            cpu: self.cpu,
-            lock_memory: self.lock_memory,
-            require_rt: self.require_rt,
-            ..RtConfig::default()
-        }
-    }
-
-    pub fn escalation_action(&self) -> EscalationAction {
-        if self.escalation == "warn" {
-            EscalationAction::Warn
-        } else {
-            EscalationAction::Failsafe
-        }
+    /// The effective scenario's text (exit code on failure, the reason printed).
+    pub fn read_scenario(&self, process: &str) -> Result<String, i32> {
+        std::fs::read_to_string(&self.scenario).map_err(|e| {
+            eprintln!("{process}: scenario {}: {e}", self.scenario.display());
+            exit::CONFIG
+        })
     }
 
     /// The periodic loop: boundaries at `start_ns + phase_ns + k·period_ns`.
-    pub fn rt_loop(&self, period_ns: u64, phase_ns: u64) -> Result<RtLoop, RtError> {
+    pub fn rt_loop(
+        &self,
+        rt: &ProcessRealtime,
+        period_ns: u64,
+        phase_ns: u64,
+    ) -> Result<RtLoop, RtError> {
         let timer = PeriodicTimer::starting_at(self.start_ns.saturating_add(phase_ns), period_ns)?;
-        RtLoop::new(
-            timer,
-            MonitorConfig {
-                deadline_fraction: self.deadline_fraction,
-                escalate_after: self.escalate_after,
-                escalation: self.escalation_action(),
-                ..MonitorConfig::new(period_ns)
-            },
-            self.overrun_injector(period_ns)?,
-        )
-    }
-
-    /// `--inject-overrun-every` alone: every N-th cycle; with windows: every N-th (at least
-    /// every) cycle inside them.
-    pub fn overrun_injector(&self, period_ns: u64) -> Result<OverrunInjector, RtError> {
-        if self.inject_overrun_windows.is_empty() {
-            return Ok(OverrunInjector::every(self.inject_overrun_every, period_ns));
-        }
-        // All windows share one overshoot: the largest asked for.
-        let ms = self
-            .inject_overrun_windows
-            .iter()
-            .map(|w| w.2)
-            .fold(0.0, f64::max);
-        let overshoot = if ms > 0.0 {
-            (ms * 1e6) as u64
-        } else {
-            period_ns / 10
-        };
-        let windows: Vec<(u64, u64)> = self
-            .inject_overrun_windows
-            .iter()
-            .map(|(a, l, _)| {
-                let a = self.start_ns.saturating_add((a * 1e9) as u64);
-                (a, a.saturating_add((l * 1e9) as u64))
-            })
-            .collect();
-        OverrunInjector::windowed(self.inject_overrun_every, overshoot, &windows).ok_or_else(|| {
-            RtError::Config(quad_config::ConfigError::new(
-                "--inject-overrun-window",
-                format!("{} windows", windows.len()),
-                "too many",
-                format!("at most {}", crate::overrun::MAX_WINDOWS),
-            ))
-        })
+        let injector = rt
+            .overrun_injector(self.start_ns, period_ns)
+            .ok_or_else(|| {
+                RtError::Config(quad_config::ConfigError::new(
+                    "overrun_windows",
+                    rt.overrun_windows.len(),
+                    "too many",
+                    format!("at most {}", crate::overrun::MAX_WINDOWS),
+                ))
+            })?;
+        RtLoop::new(timer, rt.monitor_config(period_ns), injector)
     }
 
     pub fn report_path(&self, process: &str, what: &str) -> PathBuf {
@@ -241,8 +153,8 @@ pub fn prepare_process(args: &ChildArgs) -> Result<(), i32> {
 
 /// Applies the real-time set-up and writes the status file the supervisor reads (one warning
 /// for the whole run is printed there, not here). `Err` carries the exit code.
-pub fn apply_rt(args: &ChildArgs, process: &str) -> Result<RtStatus, i32> {
-    let status = match crate::apply(&args.rt_config()) {
+pub fn apply_rt(args: &ChildArgs, rt: &ProcessRealtime, process: &str) -> Result<RtStatus, i32> {
+    let status = match crate::apply(&rt.rt_config()) {
         Ok(s) => s,
         Err(RtError::NotGranted { item, reason }) => {
             eprintln!("{process}: {item} not granted: {reason} (--require-rt)");

@@ -7,6 +7,7 @@
 
 use crate::monitor::{CycleVerdict, MonitorCounters};
 use crate::process::{self, exit, health, ChildArgs, ProcessReport, StopFlag, TopicStats};
+use crate::realtime::ProcessRealtime;
 use crate::timer::{now_ns, sleep_until_ns, Wake};
 use crate::trigger::{Arrival, DataTrigger, TriggerMode};
 use msgs::iceoryx2::node::Node;
@@ -135,7 +136,25 @@ pub fn start<A: clap::Parser>(
     name: &str,
     child: impl Fn(&A) -> &ChildArgs,
 ) -> Result<Started<A>, i32> {
-    let args = match A::try_parse() {
+    prepare(name, A::try_parse(), child)
+}
+
+/// [`start`] for a process whose command line is [`ChildArgs`] alone.
+pub fn start_child(name: &'static str, about: &'static str) -> Result<Started<ChildArgs>, i32> {
+    use clap::{Args, FromArgMatches};
+    let cmd = ChildArgs::augment_args(clap::Command::new(name).about(about));
+    let parsed = cmd
+        .try_get_matches()
+        .and_then(|m| ChildArgs::from_arg_matches(&m));
+    prepare(name, parsed, |a| a)
+}
+
+fn prepare<A>(
+    name: &str,
+    parsed: Result<A, clap::Error>,
+    child: impl Fn(&A) -> &ChildArgs,
+) -> Result<Started<A>, i32> {
+    let args = match parsed {
         Ok(a) => a,
         Err(e) => {
             let _ = e.print();
@@ -161,6 +180,8 @@ pub struct Process<'a> {
     pub name: &'static str,
     pub kind: ProcessKind,
     pub child: &'a ChildArgs,
+    /// This process's `[realtime.<process>]` table of the effective scenario.
+    pub rt: ProcessRealtime,
     pub stop: &'a StopFlag,
     pub env: RunEnv,
     pub node: Node<Transport>,
@@ -176,12 +197,34 @@ pub fn fail<E: std::fmt::Display>(name: &str, code: i32) -> impl Fn(E) -> i32 + 
 
 /// How the loop paces the process.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct Pacing {
-    pub period_ns: u64,
-    /// Time-triggered: offset of the boundaries after the run's start instant. Data-triggered:
-    /// how long after its boundary an input may arrive before the cycle runs without it.
-    pub phase_ns: u64,
-    pub trigger: TriggerMode,
+pub enum Pacing {
+    /// Cycles start on the boundaries `start + phase_ns + k·period_ns`.
+    Time { period_ns: u64, phase_ns: u64 },
+    /// Cycles start on the input's arrival; without one, `margin_ns` after the boundary
+    /// `start + k·period_ns` it belongs to.
+    Data { period_ns: u64, margin_ns: u64 },
+}
+
+impl Pacing {
+    /// `trigger` with the time-triggered `phase_ns` and the data-triggered `margin_ns`.
+    pub fn new(trigger: TriggerMode, period_ns: u64, phase_ns: u64, margin_ns: u64) -> Self {
+        match trigger {
+            TriggerMode::Time => Pacing::Time {
+                period_ns,
+                phase_ns,
+            },
+            TriggerMode::Data => Pacing::Data {
+                period_ns,
+                margin_ns,
+            },
+        }
+    }
+
+    pub fn period_ns(&self) -> u64 {
+        match *self {
+            Pacing::Time { period_ns, .. } | Pacing::Data { period_ns, .. } => period_ns,
+        }
+    }
 }
 
 impl<'a> Process<'a> {
@@ -190,8 +233,11 @@ impl<'a> Process<'a> {
         name: &'static str,
         kind: ProcessKind,
         child: &'a ChildArgs,
+        rt: &ProcessRealtime,
         stop: &'a StopFlag,
     ) -> Result<Self, i32> {
+        rt.validate("realtime", crate::config::online_cpus())
+            .map_err(fail(name, exit::CONFIG))?;
         let env = child.run_env().map_err(fail(name, exit::CONFIG))?;
         let node = env
             .node(name, msgs::Role::Child)
@@ -200,6 +246,7 @@ impl<'a> Process<'a> {
             name,
             kind,
             child,
+            rt: rt.clone(),
             stop,
             env,
             node,
@@ -227,33 +274,39 @@ impl<'a> Process<'a> {
             Ok(p) => p,
             Err(e) => return fail(name, exit::IPC)(e),
         };
-        // Time-triggered, the timer's boundaries carry the phase; data-triggered, the phase is
-        // the deadline margin after the input's boundary.
-        let timer_phase = match pacing.trigger {
-            TriggerMode::Time => pacing.phase_ns,
-            TriggerMode::Data => 0,
+        // Time-triggered, the timer's boundaries carry the phase; data-triggered, the timer
+        // only keeps the monitor's period and the margin sets each cycle's deadline.
+        let (period_ns, timer_phase, margin_ns) = match pacing {
+            Pacing::Time {
+                period_ns,
+                phase_ns,
+            } => (period_ns, phase_ns, period_ns),
+            Pacing::Data {
+                period_ns,
+                margin_ns,
+            } => (period_ns, 0, margin_ns),
         };
-        let mut rt_loop = match c.rt_loop(pacing.period_ns, timer_phase) {
+        let mut rt_loop = match c.rt_loop(&self.rt, period_ns, timer_phase) {
             Ok(l) => l,
             Err(e) => return fail(name, exit::CONFIG)(e),
         };
-        let mut data = match DataTrigger::new(c.start_ns, pacing.period_ns, pacing.phase_ns) {
+        let mut data = match DataTrigger::new(c.start_ns, period_ns, margin_ns) {
             Ok(d) => d,
             Err(e) => return fail(name, exit::CONFIG)(e),
         };
-        let status = match process::apply_rt(c, name) {
+        let status = match process::apply_rt(c, &self.rt, name) {
             Ok(s) => s,
             Err(code) => return code,
         };
-        let health_every = (1_000_000_000 / pacing.period_ns).max(1);
+        let health_every = (1_000_000_000 / period_ns).max(1);
         let mut prev_exec = 0u64;
         let mut injected_flagged = 0u64;
         // ---- the RT loop: no allocation, no I/O, no locks from here to its end ----
         while !(self.stop.is_set() || ports.stop_requested) {
             let injected_before = rt_loop.injector.injected();
-            let (wake, verdict) = match pacing.trigger {
-                TriggerMode::Time => rt_loop.run_cycle(|w| task.cycle(w, prev_exec)),
-                TriggerMode::Data => {
+            let (wake, verdict) = match pacing {
+                Pacing::Time { .. } => rt_loop.run_cycle(|w| task.cycle(w, prev_exec)),
+                Pacing::Data { .. } => {
                     let arrival = task.wait_for_input(data.deadline_ns());
                     let wake = data.wake(arrival, now_ns());
                     rt_loop.run_woken(wake, |w| task.cycle(w, prev_exec))

@@ -175,6 +175,52 @@ impl DataTrigger {
     }
 }
 
+/// An input a data-triggered process waits for: its subscriber(s) and its event listener.
+pub trait ArrivalSource {
+    /// Drains what has arrived (`now_ns` on the source's clock) and returns the newest input.
+    fn drain_newest(&mut self, now_ns: u64) -> Option<Arrival>;
+    /// The listener's descriptor: readable while a notification is pending.
+    fn event_fd(&self) -> i32;
+    /// Consumes the pending notifications.
+    fn consume_events(&mut self);
+    /// The clock stamps and the deadline are judged by (CLOCK_MONOTONIC; tests shift it).
+    fn clock_ns(&self) -> u64 {
+        crate::timer::now_ns()
+    }
+}
+
+/// Waits until `source` has an input or `deadline_ns` passes (allocation-free, never a spin).
+/// A wake-up without a new input (a notification of one drained before) sleeps again; a
+/// broken event channel waits out the deadline and counts in `wait_errors`.
+pub fn wait_for_arrival(
+    source: &mut impl ArrivalSource,
+    mut deadline_ns: u64,
+    wait_errors: &mut u64,
+) -> Option<Arrival> {
+    loop {
+        let now = source.clock_ns();
+        if let Some(a) = source.drain_newest(now) {
+            // Notifications of what was just drained would only wake the next wait.
+            source.consume_events();
+            return Some(a);
+        }
+        if now >= deadline_ns {
+            return None;
+        }
+        match wait_readable(source.event_fd(), deadline_ns - now) {
+            // Woken: consume the notifications, drain and look again.
+            Readiness::Readable => source.consume_events(),
+            // The deadline passed: one last look, then the cycle runs without it.
+            Readiness::TimedOut => deadline_ns = 0,
+            Readiness::Failed => {
+                *wait_errors += 1;
+                crate::timer::sleep_until_ns(crate::timer::now_ns() + (deadline_ns - now));
+                deadline_ns = 0;
+            }
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

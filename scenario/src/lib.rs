@@ -16,6 +16,9 @@ pub use plant_sim::{InitialConfig, PlantConfig};
 use sensors::{MeasurementConfig, SensorsConfig};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
+
+pub mod realtime;
+pub use realtime::RealtimeSection;
 use thiserror::Error;
 
 /// The paper scenario, embedded so every command works from any directory.
@@ -67,6 +70,10 @@ pub struct Scenario {
     pub sensors: SensorsConfig,
     #[serde(default)]
     pub estimator: EstimatorConfig,
+    /// How `quadctl run` runs the processes (ignored by lockstep but for the controller's
+    /// phase, which lockstep models).
+    #[serde(default)]
+    pub realtime: RealtimeSection,
 }
 
 fn range(field: &str, v: f64, lo: f64, hi: f64, lo_open: bool) -> Result<(), ConfigError> {
@@ -135,7 +142,7 @@ impl Scenario {
                 format!("m*g/4 = {hover_per_rotor:.4} N < f_max <= 100000 N"),
             ));
         }
-        range("plant.step_s", self.plant.step_s, 0.0, 0.1, true)?;
+        quad_config::check_plant_step(self.plant.step_s)?;
         let design = self.controller.design(v, "controller")?;
         let ratio = design.period / self.plant.step_s;
         if (ratio - ratio.round()).abs() > 1e-9 || ratio.round() < 1.0 {
@@ -228,6 +235,7 @@ impl Scenario {
             .map_err(|e| ConfigError::new("faults", "schedule", e, "see sensors::faults"))?;
         self.validate_sensors()?;
         self.estimator.validate()?;
+        self.realtime.validate(usize::MAX)?;
         Ok(design)
     }
 
@@ -354,20 +362,6 @@ pub fn true_kinematics(plant: &Plant) -> sensors::TrueKinematics {
         euler: dynamics::euler(s),
         rates: dynamics::rates(s),
     }
-}
-
-/// Plant steps in one `period`, refused (naming `field`) unless a whole number.
-pub fn steps_of(period: f64, step: f64, field: &str) -> Result<usize, ConfigError> {
-    let n = period / step;
-    if (n - n.round()).abs() > 1e-6 || n.round() < 1.0 {
-        return Err(ConfigError::new(
-            field,
-            period,
-            format!("must be a whole number of plant steps ({step} s)"),
-            "period = n * plant.step_s",
-        ));
-    }
-    Ok(n.round() as usize)
 }
 
 #[cfg(test)]

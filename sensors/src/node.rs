@@ -19,7 +19,7 @@ use msgs::{
 use nalgebra::Vector3;
 use rt_runtime::process::TopicStats;
 use rt_runtime::shell::{HealthFields, RtTask};
-use rt_runtime::{now_ns, sleep_until_ns, wait_readable, Arrival, Readiness, Wake};
+use rt_runtime::{now_ns, wait_for_arrival, Arrival, ArrivalSource, Wake};
 use serde::Serialize;
 use std::collections::BTreeMap;
 
@@ -183,39 +183,11 @@ impl SensorsNode {
 impl RtTask for SensorsNode {
     type Extra = SensorsExtra;
 
-    fn wait_for_input(&mut self, mut deadline_ns: u64) -> Option<Arrival> {
-        loop {
-            let now = now_ns();
-            self.receive(now);
-            if let Some(m) = self.pending.as_slice().last() {
-                // Notifications of what was just drained would only wake the next wait.
-                let _ = self.truth_listener.try_wait(|_| {});
-                return Some(Arrival {
-                    stamp_ns: m.header.stamp_ns,
-                    publish_ns: m.header.publish_ns,
-                });
-            }
-            if now >= deadline_ns {
-                return None;
-            }
-            // SAFETY: the listener's own descriptor, alive as long as the listener.
-            let fd = unsafe { self.truth_listener.file_descriptor().native_handle() };
-            match wait_readable(fd, deadline_ns - now) {
-                // Woken: consume the notifications, drain and look again (a notification of a
-                // sample drained before wakes too).
-                Readiness::Readable => {
-                    let _ = self.truth_listener.try_wait(|_| {});
-                }
-                // The deadline passed: one last look, then the cycle runs without it.
-                Readiness::TimedOut => deadline_ns = 0,
-                Readiness::Failed => {
-                    // A broken event channel must not turn into a spin: wait out the deadline.
-                    self.x.wait_errors += 1;
-                    sleep_until_ns(deadline_ns);
-                    deadline_ns = 0;
-                }
-            }
-        }
+    fn wait_for_input(&mut self, deadline_ns: u64) -> Option<Arrival> {
+        let mut errors = self.x.wait_errors;
+        let arrival = wait_for_arrival(self, deadline_ns, &mut errors);
+        self.x.wait_errors = errors;
+        arrival
     }
 
     fn cycle(&mut self, w: &Wake, _prev_exec_ns: u64) -> Option<u64> {
@@ -248,5 +220,25 @@ impl RtTask for SensorsNode {
         let mut topics = BTreeMap::new();
         topics.insert("truth".to_string(), TopicStats::of(&self.truth));
         (topics, x)
+    }
+}
+
+/// The truth topic the sensors wait on.
+impl ArrivalSource for SensorsNode {
+    fn drain_newest(&mut self, now_ns: u64) -> Option<Arrival> {
+        self.receive(now_ns);
+        self.pending.as_slice().last().map(|m| Arrival {
+            stamp_ns: m.header.stamp_ns,
+            publish_ns: m.header.publish_ns,
+        })
+    }
+
+    fn event_fd(&self) -> i32 {
+        // SAFETY: the listener's own descriptor, alive as long as the listener.
+        unsafe { self.truth_listener.file_descriptor().native_handle() }
+    }
+
+    fn consume_events(&mut self) {
+        let _ = self.truth_listener.try_wait(|_| {});
     }
 }

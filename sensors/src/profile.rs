@@ -6,7 +6,7 @@ use crate::gps::GpsConfig;
 use crate::imu::ImuConfig;
 use serde::{Deserialize, Serialize};
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
 pub enum SensorProfile {
     /// The controller reads the sampled true state (issue-2 reproduction).

@@ -14,6 +14,7 @@ use crate::profile::{SensorProfile, SensorsConfig};
 use crate::truth::{MeasurementConfig, TrueKinematics, TruthSampler};
 use control_core::estimator::{GpsReading, ImuReading};
 use control_core::Measurement;
+use quad_config::steps_per;
 use std::collections::VecDeque;
 
 /// Fixes a `delayed` fault can hold back at once (10 Hz × the longest delay the fault schedule
@@ -70,17 +71,6 @@ pub struct SensorStage {
     next_k: u64,
 }
 
-/// Plant steps in one `period` of `plant_step` seconds, refused unless a whole number.
-pub fn steps_per(period: f64, plant_step: f64, field: &str) -> Result<u64, String> {
-    let n = period / plant_step;
-    if !(n.is_finite() && (n - n.round()).abs() <= 1e-6 && n.round() >= 1.0) {
-        return Err(format!(
-            "{field}: period {period} s must be a whole number of plant steps ({plant_step} s)"
-        ));
-    }
-    Ok(n.round() as u64)
-}
-
 impl SensorStage {
     /// The stage a scenario's sensor sections describe: sampled truth once per control period
     /// (`control_period` s), or the emulated IMU and GPS with the fault schedule.
@@ -99,11 +89,13 @@ impl SensorStage {
                 Source::Truth {
                     sampler: TruthSampler::new(measurement, seed),
                 },
-                steps_per(control_period, plant_step, "controller.rate_hz")?,
+                steps_per(control_period, plant_step, "controller.rate_hz")
+                    .map_err(|e| e.to_string())?,
             ),
             _ => {
                 let imu_cfg = sensors.imu_config();
-                let every = steps_per(1.0 / imu_cfg.rate_hz, plant_step, "sensors.imu.rate_hz")?;
+                let every = steps_per(1.0 / imu_cfg.rate_hz, plant_step, "sensors.imu.rate_hz")
+                    .map_err(|e| e.to_string())?;
                 (
                     Source::Emulated {
                         imu: ImuEmulator::new(imu_cfg, gravity, seed),

@@ -14,9 +14,9 @@ pub struct CompareRunsArgs {
     pub realtime: PathBuf,
     /// Output directory of `quadctl sim` (same scenario, sensor profile and seed).
     pub lockstep: PathBuf,
-    /// Control law column prefix.
-    #[arg(long, default_value = "adrc")]
-    pub controller: String,
+    /// Control law whose columns are compared.
+    #[arg(long, value_enum, default_value_t = super::ControllerArg::Adrc)]
+    pub controller: super::ControllerArg,
     /// Seconds after a stall set apart as its settling time.
     #[arg(long, default_value_t = versus::DEFAULT_SETTLE_S)]
     pub settle: f64,
@@ -26,7 +26,12 @@ pub struct CompareRunsArgs {
 }
 
 pub fn run(a: CompareRunsArgs) -> Result<()> {
-    let v = versus::compare(&a.realtime, &a.lockstep, &a.controller, a.settle)?;
+    let v = versus::compare(
+        &a.realtime,
+        &a.lockstep,
+        control_core::controller::ControllerKind::from(a.controller).name(),
+        a.settle,
+    )?;
     if a.json {
         say(&format!("{}\n", serde_json::to_string_pretty(&v)?));
     } else {

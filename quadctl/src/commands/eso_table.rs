@@ -13,16 +13,20 @@ pub struct EsoTableArgs {
     #[arg(long)]
     pub scenario: Option<PathBuf>,
     /// Sensor profile the designs fly on.
-    #[arg(long, default_value = "paper", value_parser = ["paper", "realistic"])]
-    pub sensors: String,
+    #[arg(long, value_enum, default_value_t = sensors::SensorProfile::Paper)]
+    pub sensors: sensors::SensorProfile,
     #[arg(long, default_value = "runs/eso-table")]
     pub out: PathBuf,
 }
 
 pub fn run(a: EsoTableArgs) -> Result<()> {
     let base = super::load_scenario(&a.scenario)?;
-    let profile = sensors::SensorProfile::parse(&a.sensors)
-        .ok_or_else(|| anyhow::anyhow!("--sensors = {}: allowed: paper, realistic", a.sensors))?;
+    let profile = a.sensors;
+    if profile == sensors::SensorProfile::Truth {
+        anyhow::bail!(
+            "--sensors = truth: the designs are compared on emulated sensors (allowed: paper, realistic)"
+        );
+    }
     report::prepare_out_dir(&a.out)?;
     let rows = sweep::eso_designs(&base, profile)?;
     let table = sweep::design_table(&rows);

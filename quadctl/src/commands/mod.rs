@@ -6,6 +6,7 @@ pub mod compare_runs;
 pub mod doctor;
 pub mod eso_table;
 pub mod noise_sweep;
+pub mod rt_flags;
 pub mod run;
 pub mod sim;
 pub mod soak;
@@ -28,4 +29,40 @@ pub fn load_scenario(path: &Option<PathBuf>) -> Result<Scenario> {
         Some(p) => Scenario::load(p)?,
         None => Scenario::paper(),
     })
+}
+
+/// `--controller`: the control-core kinds (the core does not link clap).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum ControllerArg {
+    /// The paper's ESO-based feedback linearization.
+    Adrc,
+    /// Standard feedback linearization.
+    Fl,
+}
+
+impl From<ControllerArg> for control_core::controller::ControllerKind {
+    fn from(a: ControllerArg) -> Self {
+        match a {
+            ControllerArg::Adrc => Self::Adrc,
+            ControllerArg::Fl => Self::Fl,
+        }
+    }
+}
+
+/// `--eso`: the control-core ESO input designs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum EsoArg {
+    Auto,
+    Paper,
+    Accel,
+}
+
+impl From<EsoArg> for control_core::config::EsoDesign {
+    fn from(a: EsoArg) -> Self {
+        match a {
+            EsoArg::Auto => Self::Auto,
+            EsoArg::Paper => Self::Paper,
+            EsoArg::Accel => Self::Accel,
+        }
+    }
 }

@@ -28,11 +28,11 @@ pub struct SimArgs {
     pub no_plots: bool,
     /// Sensor profile: `truth` (sampled true state), `paper` or `realistic` (emulated IMU + GPS
     /// through the estimator); default: the scenario's `[sensors] profile`.
-    #[arg(long, value_parser = ["truth", "paper", "realistic"])]
-    pub sensors: Option<String>,
-    /// Override the scenario's `controller.eso_design` (auto, paper, accel).
-    #[arg(long, value_parser = ["auto", "paper", "accel"])]
-    pub eso: Option<String>,
+    #[arg(long, value_enum)]
+    pub sensors: Option<sensors::SensorProfile>,
+    /// Override the scenario's `controller.eso_design`.
+    #[arg(long, value_enum)]
+    pub eso: Option<super::EsoArg>,
     /// Override the scenario's seed.
     #[arg(long)]
     pub seed: Option<u64>,
@@ -40,16 +40,11 @@ pub struct SimArgs {
 
 pub fn run(a: SimArgs) -> Result<()> {
     let mut scenario = super::load_scenario(&a.scenario)?;
-    if let Some(p) = &a.sensors {
-        scenario.sensors.profile = sensors::SensorProfile::parse(p)
-            .ok_or_else(|| anyhow::anyhow!("--sensors = {p}: allowed: truth, paper, realistic"))?;
+    if let Some(p) = a.sensors {
+        scenario.sensors.profile = p;
     }
-    if let Some(e) = &a.eso {
-        scenario.controller.eso_design = match e.as_str() {
-            "paper" => control_core::config::EsoDesign::Paper,
-            "accel" => control_core::config::EsoDesign::Accel,
-            _ => control_core::config::EsoDesign::Auto,
-        };
+    if let Some(e) = a.eso {
+        scenario.controller.eso_design = e.into();
     }
     if let Some(seed) = a.seed {
         scenario.seed = seed;

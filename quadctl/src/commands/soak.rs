@@ -51,31 +51,14 @@ pub struct SoakArgs {
     pub error_bound_m: f64,
     #[arg(long, default_value = "runs/soak")]
     pub out: PathBuf,
-    /// Real-time soak: sensor profile (`truth`, `paper`, `realistic`); default `paper`.
-    #[arg(long, value_parser = ["truth", "paper", "realistic"])]
-    pub sensors: Option<String>,
-    /// Real-time soak: every process SCHED_OTHER without memory locking.
-    #[arg(long)]
-    pub no_rt: bool,
-    /// Real-time soak: restarts allowed per crashed child.
-    #[arg(long, default_value_t = 3)]
-    pub max_restarts: u32,
-    /// Real-time soak: delay before a crashed child is restarted (ms).
-    #[arg(long, default_value_t = 200)]
-    pub restart_delay_ms: u64,
-    /// Real-time soak: the plant treats a motor command older than this as stale (ms).
-    #[arg(long, default_value_t = 50.0)]
-    pub stale_command_ms: f64,
-    /// Real-time soak: what the plant does with a stale command (`hover` by default: with
-    /// `cut`, a 200 ms stop of the controller drops the vehicle and the ADRC does not recover).
-    #[arg(long, default_value = "hover", value_parser = ["cut", "hold", "hover"])]
-    pub stale_action: String,
-    /// Real-time soak: consecutive deadline misses that escalate.
-    #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u32).range(1..))]
-    pub escalate_after: u32,
-    /// Real-time soak: what an escalation does.
-    #[arg(long, default_value = "failsafe", value_parser = ["warn", "failsafe"])]
-    pub escalation: String,
+    /// Real-time soak: sensor profile; default `paper`.
+    #[arg(long, value_enum)]
+    pub sensors: Option<sensors::SensorProfile>,
+    /// Real-time soak: the `[realtime]` overrides. The stale-command action defaults to
+    /// `hover` here unless the scenario states one: with `cut`, a 200 ms stop of the
+    /// controller drops the vehicle and the ADRC does not recover.
+    #[command(flatten)]
+    pub rt: super::rt_flags::RtFlags,
     /// Real-time soak: directory of plant-sim, sensors and rt-controller.
     #[arg(long)]
     pub bin_dir: Option<PathBuf>,
@@ -143,21 +126,18 @@ pub fn run(a: SoakArgs) -> Result<()> {
 
 fn run_realtime(a: &SoakArgs, base: &scenario::Scenario, cfg: &SoakConfig) -> Result<()> {
     let mut scenario = cfg.scenario(base);
-    if let Some(p) = &a.sensors {
-        scenario.sensors.profile = sensors::SensorProfile::parse(p)
-            .ok_or_else(|| anyhow::anyhow!("--sensors = {p}: allowed: truth, paper, realistic"))?;
+    if let Some(p) = a.sensors {
+        scenario.sensors.profile = p;
     }
     let mut o = quadctl::realtime::RunOptions::new(scenario);
     o.out_dir = a.out.clone();
-    if a.no_rt {
-        o.priority = None;
-    }
-    o.max_restarts = a.max_restarts;
-    o.restart_delay_ms = a.restart_delay_ms;
-    o.stale_command_ms = a.stale_command_ms;
-    o.stale_action = a.stale_action.clone();
-    o.escalate_after = a.escalate_after;
-    o.escalation = a.escalation.clone();
+    let rt = o.rt_mut();
+    rt.stale_command
+        .get_or_insert(plant_sim::command::StaleCommand {
+            action: plant_sim::command::StaleAction::Hover,
+            ..Default::default()
+        });
+    a.rt.apply(rt)?;
     o.bin_dir = a.bin_dir.clone();
     o.ipc_base = a.ipc_base.clone();
     o.validate()?;

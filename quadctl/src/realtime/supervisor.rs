@@ -240,7 +240,12 @@ fn supervise(
     signal: &Arc<AtomicUsize>,
     hook: Option<&mut dyn SuperviseHook>,
 ) -> Result<RunOutcome> {
-    let sc = &opts.scenario;
+    // The effective configuration: every process reads its sections from this file.
+    let mut effective = opts.scenario.clone();
+    effective.realtime = effective
+        .realtime
+        .resolved(rt_runtime::config::online_cpus());
+    let sc = &effective;
     let scenario_path = out.join("scenario.toml");
     report::write_atomic(
         out,
@@ -276,9 +281,9 @@ fn supervise(
     let control: Publisher<msgs::Transport, RunControl, ()> = publisher(&control_svc)?;
 
     let cpu_start = CpuTimes::read();
-    let start_ns = now_ns() + (opts.startup_margin_s * 1e9) as u64;
+    let start_ns = now_ns() + (sc.realtime.startup_margin_s * 1e9) as u64;
     let [plant_args, sensor_args, ctrl_args] =
-        child_argv(opts, env, out, start_ns, &scenario_path, &config_path);
+        child_argv(env, out, start_ns, &scenario_path, &config_path);
     let mk = |name: &'static str, kind, args| ChildProc {
         name,
         kind,
@@ -335,17 +340,17 @@ fn supervise(
     run.reports(cpu_start, cpu_end)
 }
 
-/// The command lines of plant-sim, sensors and rt-controller for this run.
+/// The command lines of plant-sim, sensors and rt-controller for this run: ids and paths; the
+/// rest is in the effective scenario at `scenario_path`.
 fn child_argv(
-    opts: &RunOptions,
     env: &RunEnv,
     out: &Path,
     start_ns: u64,
     scenario_path: &Path,
     config_path: &Path,
 ) -> [Vec<OsString>; 3] {
-    let common = |priority: Option<u8>, cpu: Option<usize>| {
-        let mut a: Vec<OsString> = vec![
+    let common = || -> Vec<OsString> {
+        vec![
             "--run-id".into(),
             format!("0x{:x}", env.run_id()).into(),
             "--prefix".into(),
@@ -356,61 +361,15 @@ fn child_argv(
             start_ns.to_string().into(),
             "--run-dir".into(),
             out.into(),
+            "--scenario".into(),
+            scenario_path.into(),
             "--supervisor-pid".into(),
             std::process::id().to_string().into(),
-        ];
-        if let Some(p) = priority {
-            a.push("--priority".into());
-            a.push(p.to_string().into());
-            a.push("--lock-memory".into());
-        }
-        if let Some(c) = cpu {
-            a.push("--cpu".into());
-            a.push(c.to_string().into());
-        }
-        if opts.require_rt {
-            a.push("--require-rt".into());
-        }
-        a
+        ]
     };
-    let below = |d: u8| opts.priority.map(|p| p.saturating_sub(d).max(1));
-    let mut plant_args = common(below(10), opts.cpu);
-    plant_args.extend([
-        "--scenario".into(),
-        scenario_path.into(),
-        "--stale-command-ms".into(),
-        opts.stale_command_ms.to_string().into(),
-        "--stale-action".into(),
-        opts.stale_action.clone().into(),
-    ]);
-    let trigger = OsString::from(opts.trigger.name());
-    let mut sensor_args = common(below(5), opts.cpu);
-    sensor_args.extend([
-        "--scenario".into(),
-        scenario_path.into(),
-        "--trigger".into(),
-        trigger.clone(),
-    ]);
-    let mut ctrl_args = common(opts.priority, opts.cpu);
-    ctrl_args.extend([
-        OsString::from("--config"),
-        config_path.into(),
-        "--trigger".into(),
-        trigger,
-        "--inject-overrun-every".into(),
-        opts.inject_overrun_every.to_string().into(),
-        "--escalate-after".into(),
-        opts.escalate_after.to_string().into(),
-        "--escalation".into(),
-        opts.escalation.clone().into(),
-        "--deadline-fraction".into(),
-        opts.deadline_fraction.to_string().into(),
-    ]);
-    for (a, l, ms) in &opts.overrun_windows {
-        ctrl_args.push("--inject-overrun-window".into());
-        ctrl_args.push(format!("{a}+{l}+{ms}").into());
-    }
-    [plant_args, sensor_args, ctrl_args]
+    let mut ctrl_args = common();
+    ctrl_args.extend([OsString::from("--config"), config_path.into()]);
+    [common(), common(), ctrl_args]
 }
 
 /// A run being supervised: its children, the recorder, the control topic and what happened.
@@ -529,14 +488,14 @@ impl Supervision<'_> {
             self.recorder.event(Some(scenario_t.max(0.0)), what.clone());
             if matches!(code, Some(exit::CONFIG) | Some(exit::RT_NOT_GRANTED)) {
                 self.fatal = Some(format!("{what}\n{}", c.log_tail()));
-            } else if (c.instance as u32) < self.opts.max_restarts {
+            } else if (c.instance as u32) < self.opts.rt().max_restarts {
                 // Dead nodes first (the supervisor's job), the replacement after the delay.
                 cleanup_dead_nodes(self.node.config());
-                c.restart_at = Some(now + self.opts.restart_delay_ms * 1_000_000);
+                c.restart_at = Some(now + self.opts.rt().restart_delay_ms * 1_000_000);
             } else {
                 self.fatal = Some(format!(
                     "{what}; no restarts left (--max-restarts {})\n{}",
-                    self.opts.max_restarts,
+                    self.opts.rt().max_restarts,
                     c.log_tail()
                 ));
             }

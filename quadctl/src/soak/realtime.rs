@@ -301,7 +301,7 @@ impl RtSoak {
             .into_iter()
             .filter(|w| !truth || !w.2.starts_with("gps outage"))
             .collect();
-        let restart_delay_s = opts.restart_delay_ms as f64 / 1e3;
+        let restart_delay_s = opts.rt().restart_delay_ms as f64 / 1e3;
         // Sensor faults' windows are in `expected_windows` (those whose reaction is a failsafe).
         for f in cfg
             .faults
@@ -846,7 +846,7 @@ fn outcome_of(f: &Fault, opts: &RunOptions, sc: &Scenario, period: f64) -> Proce
             checks.push(Check::new("restarted"));
             expected.push(format!(
                 "supervisor restart after {} ms",
-                opts.restart_delay_ms
+                opts.rt().restart_delay_ms
             ));
             if t == Target::Sensors {
                 checks.push(Check::new("failsafe left on fresh valid data"));
@@ -861,11 +861,13 @@ fn outcome_of(f: &Fault, opts: &RunOptions, sc: &Scenario, period: f64) -> Proce
         }
         (FaultKind::Stop, t) => {
             if t == Target::Controller {
-                if f.duration * 1e3 > opts.stale_command_ms {
+                let stale = opts.rt().stale_command.unwrap_or_default();
+                if f.duration * 1e3 > stale.after_ms {
                     checks.push(Check::new("plant stale-command action while stopped"));
                     expected.push(format!(
                         "plant stale-command action ({} ms timeout, `{}`)",
-                        opts.stale_command_ms, opts.stale_action
+                        stale.after_ms,
+                        stale.action.name()
                     ));
                 }
                 checks.push(Check::new("controller resumed"));
@@ -886,11 +888,14 @@ fn outcome_of(f: &Fault, opts: &RunOptions, sc: &Scenario, period: f64) -> Proce
             checks.push(Check::new("deadline misses counted"));
             expected.push("deadline misses counted".into());
             let cycles_in = f.duration / (2.0 * period);
-            if opts.escalation == "failsafe" && cycles_in >= opts.escalate_after as f64 {
+            let c = &opts.rt().controller;
+            if c.escalation == rt_runtime::EscalationAction::Failsafe
+                && cycles_in >= c.escalate_after as f64
+            {
                 checks.push(Check::new("escalation to failsafe"));
                 expected.push(format!(
                     "escalation to failsafe after {} misses",
-                    opts.escalate_after
+                    c.escalate_after
                 ));
             }
             checks.push(Check::new("back on track"));
@@ -978,12 +983,16 @@ pub fn run_realtime(
             );
         }
     }
-    opts.overrun_windows = cfg
+    opts.rt_mut().controller.overrun_windows = cfg
         .faults
         .faults
         .iter()
         .filter(|f| f.kind == FaultKind::Overrun)
-        .map(|f| (f.t, f.duration, f.value))
+        .map(|f| rt_runtime::OverrunWindow {
+            start_s: f.t,
+            len_s: f.duration,
+            overshoot_ms: f.value,
+        })
         .collect();
     let sc = opts.scenario.clone();
     let mut soak = RtSoak::new(cfg, &sc, &opts, Box::new(progress));
