@@ -572,12 +572,23 @@ impl BenchReport {
                 if let Some(a) = &sa.imu_to_command {
                     let _ = writeln!(s, "| {t} | IMU stamp → command sent | {} |", row_ns(a));
                 }
-                if let Some(a) = &sa.publish_to_command {
-                    let _ = writeln!(
-                        s,
-                        "| {t} | of it: IMU published → command sent | {} |",
-                        row_ns(a)
-                    );
+                for (part, h) in [
+                    (
+                        "of it: boundary → true state published (plant wake-up, step)",
+                        &sa.boundary_to_truth,
+                    ),
+                    (
+                        "of it: true state → IMU published (sensors wake-up, stage)",
+                        &sa.truth_to_sample,
+                    ),
+                    (
+                        "of it: IMU published → command sent (controller wake-up, cycle)",
+                        &sa.publish_to_command,
+                    ),
+                ] {
+                    if let Some(a) = h {
+                        let _ = writeln!(s, "| {t} | {part} | {} |", row_ns(a));
+                    }
                 }
                 if let Some(b) = &sa.imu_to_plant {
                     let _ = writeln!(s, "| {t} | IMU stamp → command in plant | {} |", row_ns(b));

@@ -28,6 +28,13 @@ pub struct SensorToActuator {
     /// controller's own part: its wake-up and cycle).
     #[serde(default)]
     pub publish_to_command: Option<Summary>,
+    /// The emulated chain before the IMU publication: the sample's boundary → the plant's
+    /// publication of that state (its wake-up lateness and step) …
+    #[serde(default)]
+    pub boundary_to_truth: Option<Summary>,
+    /// … → the IMU sample published by the sensors (the truth topic's wake-up, the stage).
+    #[serde(default)]
+    pub truth_to_sample: Option<Summary>,
     /// IMU stamp → motor command received by plant-sim.
     pub imu_to_plant: Option<Summary>,
     /// Related figures of `quadctl run` that are not the requested ones, by label.
@@ -44,6 +51,8 @@ impl SensorToActuator {
             trigger: String::new(),
             imu_to_command: None,
             publish_to_command: None,
+            boundary_to_truth: None,
+            truth_to_sample: None,
             imu_to_plant: None,
             proxies: Vec::new(),
             command: None,
@@ -60,6 +69,8 @@ impl SensorToActuator {
         };
         let a = summary("/sensor_to_actuator/imu_to_command");
         let publish_to_command = summary("/sensor_to_actuator/publish_to_command");
+        let boundary_to_truth = summary("/sensor_to_actuator/boundary_to_truth_published");
+        let truth_to_sample = summary("/sensor_to_actuator/truth_to_sample_published");
         let trigger = timing
             .pointer("/sensor_to_actuator/trigger")
             .and_then(|v| v.as_str())
@@ -93,6 +104,8 @@ impl SensorToActuator {
                 trigger,
                 imu_to_command: Some(a),
                 publish_to_command,
+                boundary_to_truth,
+                truth_to_sample,
                 imu_to_plant: Some(b),
                 proxies,
                 command: Some(command.into()),
@@ -107,6 +120,8 @@ impl SensorToActuator {
                 trigger,
                 imu_to_command: None,
                 publish_to_command,
+                boundary_to_truth,
+                truth_to_sample,
                 imu_to_plant: None,
                 proxies,
                 command: Some(command.into()),

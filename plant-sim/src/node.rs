@@ -11,11 +11,12 @@ use msgs::iceoryx2::port::publisher::Publisher;
 use msgs::iceoryx2::port::subscriber::Subscriber;
 use msgs::{
     notifier, open_event, open_service, publisher, subscriber, Header, Inbox, MotorCommand,
-    MotorMode, ServiceError, ServiceNames, Topic, Transport, TruthState,
+    MotorMode, ServiceNames, Topic, Transport, TruthState,
 };
 use rt_runtime::process::TopicStats;
+use rt_runtime::shell::NodeSetupError;
 use rt_runtime::shell::{HealthFields, RtTask};
-use rt_runtime::{now_ns, HistogramSummary, RtError, Wake};
+use rt_runtime::{now_ns, HistogramSummary, Wake};
 use serde::Serialize;
 use std::collections::BTreeMap;
 
@@ -70,15 +71,6 @@ pub struct PlantExtra {
     pub imu_to_plant: HistogramSummary,
 }
 
-/// Why the plant process could not be set up.
-#[derive(Debug, thiserror::Error)]
-pub enum PlantNodeError {
-    #[error(transparent)]
-    Service(#[from] ServiceError),
-    #[error(transparent)]
-    Rt(#[from] RtError),
-}
-
 impl PlantNode {
     pub fn new(
         node: &Node<Transport>,
@@ -88,7 +80,7 @@ impl PlantNode {
         plant: Plant,
         stale_command_ms: f64,
         action: StaleAction,
-    ) -> Result<Self, PlantNodeError> {
+    ) -> Result<Self, NodeSetupError> {
         let hover = [plant.params().hover_thrust() / 4.0; 4];
         Ok(Self {
             policy: CommandPolicy::new((stale_command_ms * 1e6) as u64, action, hover),

@@ -29,6 +29,10 @@ pub struct RtConfig {
     pub prefault_stack_bytes: usize,
     /// Refuse to run (error) instead of warning when a requested item is not granted.
     pub require_rt: bool,
+    /// Hold a PM QoS request on `/dev/cpu_dma_latency` (µs) for the process's lifetime, as
+    /// cyclictest does: with 0 no CPU enters an idle state it wakes from slower than that.
+    /// `None` leaves the system's setting alone.
+    pub cpu_dma_latency_us: Option<u32>,
 }
 
 impl Default for RtConfig {
@@ -40,6 +44,7 @@ impl Default for RtConfig {
             lock_memory: false,
             prefault_stack_bytes: DEFAULT_PREFAULT_STACK_BYTES,
             require_rt: false,
+            cpu_dma_latency_us: None,
         }
     }
 }
@@ -51,6 +56,7 @@ impl RtConfig {
             priority: Some(priority),
             cpu,
             lock_memory: true,
+            cpu_dma_latency_us: Some(0),
             ..Self::default()
         }
     }
@@ -122,6 +128,7 @@ pub fn online_cpus() -> usize {
 pub enum RtItem {
     MemoryLock,
     StackPrefault,
+    WakeLatency,
     Scheduler,
     Affinity,
     TimerSlack,
@@ -132,6 +139,7 @@ impl std::fmt::Display for RtItem {
         f.write_str(match self {
             RtItem::MemoryLock => "memory lock (mlockall)",
             RtItem::StackPrefault => "stack pre-fault",
+            RtItem::WakeLatency => "CPU wake-up latency request (/dev/cpu_dma_latency)",
             RtItem::Scheduler => "SCHED_FIFO scheduling",
             RtItem::Affinity => "CPU affinity",
             RtItem::TimerSlack => "timer slack",

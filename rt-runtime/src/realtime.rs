@@ -104,6 +104,10 @@ pub struct ProcessRealtime {
     pub lock_memory: bool,
     /// Exit (code 3) instead of warning when the OS does not grant the above.
     pub require_rt: bool,
+    /// CPU wake-up latency held on `/dev/cpu_dma_latency` while the process runs (µs; 0 keeps
+    /// every CPU out of idle states slower to leave, as cyclictest does); negative: not
+    /// requested.
+    pub cpu_dma_latency_us: i64,
     /// Deadline as a share of the period (time-triggered: after the boundary; data-triggered:
     /// after the input's arrival).
     pub deadline_fraction: f64,
@@ -131,6 +135,7 @@ impl ProcessRealtime {
             cpu: CpuPin::LAST,
             lock_memory: true,
             require_rt: false,
+            cpu_dma_latency_us: 0,
             deadline_fraction: 0.5,
             escalate_after: 3,
             escalation: EscalationAction::Failsafe,
@@ -187,6 +192,14 @@ impl ProcessRealtime {
                 ));
             }
         }
+        if self.cpu_dma_latency_us > 1_000_000_000 {
+            return Err(ConfigError::new(
+                field("cpu_dma_latency_us"),
+                self.cpu_dma_latency_us,
+                "out of range",
+                "0..=1000000000 µs, or negative for no request",
+            ));
+        }
         let f = self.deadline_fraction;
         if !(f.is_finite() && f > 0.0 && f <= 1.0) {
             return Err(ConfigError::new(
@@ -233,6 +246,7 @@ impl ProcessRealtime {
             cpu: self.cpu.resolve(crate::config::online_cpus()),
             lock_memory: self.lock_memory,
             require_rt: self.require_rt,
+            cpu_dma_latency_us: u32::try_from(self.cpu_dma_latency_us).ok(),
             ..RtConfig::default()
         }
     }

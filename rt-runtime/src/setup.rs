@@ -30,6 +30,9 @@ pub struct RtStatus {
     pub pinned_cpu: Option<usize>,
     pub timer_slack_ns: u64,
     pub stack_prefaulted_bytes: usize,
+    /// The CPU wake-up latency constraint in force while this process runs (µs, read back
+    /// from `/dev/cpu_dma_latency`), `None` if none was requested or it could not be read.
+    pub cpu_dma_latency_us: Option<u32>,
     /// Items that were requested and not granted; simulated denials are marked.
     pub warnings: Vec<String>,
 }
@@ -109,6 +112,10 @@ pub fn apply_with(cfg: &RtConfig, mode: PrivilegeMode) -> Result<RtStatus, RtErr
         }
     }
 
+    let cpu_dma_latency_us = cfg
+        .cpu_dma_latency_us
+        .and_then(|us| hold_wake_latency(us, simulated, &mut failures));
+
     // Read back what is in force, never assume.
     let (sched_fifo, granted_priority, pinned_cpu) = read_back(cfg, &mut failures);
     // SAFETY: PR_GET_TIMERSLACK takes no pointer; it returns the slack.
@@ -134,6 +141,7 @@ pub fn apply_with(cfg: &RtConfig, mode: PrivilegeMode) -> Result<RtStatus, RtErr
         pinned_cpu,
         timer_slack_ns,
         stack_prefaulted_bytes,
+        cpu_dma_latency_us,
         warnings: failures
             .into_iter()
             .map(|(item, reason)| format!("{item}: {reason}"))
@@ -203,6 +211,49 @@ fn read_back(
         }
     }
     (sched_fifo, granted_priority, pinned_cpu)
+}
+
+/// The PM QoS request: the kernel keeps it while the descriptor is open, so it is held for
+/// the process's lifetime. Returns the constraint read back.
+fn hold_wake_latency(
+    us: u32,
+    simulated: bool,
+    failures: &mut Vec<(RtItem, String)>,
+) -> Option<u32> {
+    use std::io::{Read, Write};
+    static HELD: std::sync::OnceLock<std::fs::File> = std::sync::OnceLock::new();
+    const PATH: &str = "/dev/cpu_dma_latency";
+    if simulated {
+        failures.push((
+            RtItem::WakeLatency,
+            format!("{PATH}: permission denied (simulated via {SIMULATE_EPERM_ENV})"),
+        ));
+        return None;
+    }
+    if HELD.get().is_none() {
+        let opened = std::fs::OpenOptions::new()
+            .write(true)
+            .open(PATH)
+            .and_then(|mut f| f.write_all(&(us as i32).to_ne_bytes()).map(|_| f));
+        match opened {
+            Ok(f) => {
+                let _ = HELD.set(f);
+            }
+            Err(e) => {
+                failures.push((RtItem::WakeLatency, format!("{PATH}: {e}")));
+                return None;
+            }
+        }
+    }
+    let mut v = [0u8; 4];
+    let read = std::fs::File::open(PATH).and_then(|mut f| f.read_exact(&mut v));
+    match read {
+        Ok(()) => u32::try_from(i32::from_ne_bytes(v)).ok(),
+        Err(e) => {
+            failures.push((RtItem::WakeLatency, format!("{PATH} read-back: {e}")));
+            None
+        }
+    }
 }
 
 fn os_error() -> String {

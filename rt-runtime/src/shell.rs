@@ -124,6 +124,15 @@ impl<S: Service> ShellPorts<S> {
     }
 }
 
+/// Why a process's task could not be set up: its ports, or its pre-sized histograms.
+#[derive(Debug, thiserror::Error)]
+pub enum NodeSetupError {
+    #[error(transparent)]
+    Service(#[from] msgs::ServiceError),
+    #[error(transparent)]
+    Rt(#[from] crate::RtError),
+}
+
 /// A started process: its parsed arguments and the stop flag of SIGINT/SIGTERM.
 pub struct Started<A> {
     pub args: A,

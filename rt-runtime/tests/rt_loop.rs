@@ -151,9 +151,11 @@ fn simulated_eperm_warns_per_item_and_runs() {
     assert!(!st.sched_fifo);
     assert!(!st.memory_locked);
     assert_eq!(st.pinned_cpu, Some(0), "pinning needs no privilege");
-    assert_eq!(st.warnings.len(), 2, "{:?}", st.warnings);
+    assert_eq!(st.warnings.len(), 3, "{:?}", st.warnings);
     assert!(st.warnings.iter().any(|w| w.contains("mlockall")));
     assert!(st.warnings.iter().any(|w| w.contains("SCHED_FIFO")));
+    assert!(st.warnings.iter().any(|w| w.contains("cpu_dma_latency")));
+    assert_eq!(st.cpu_dma_latency_us, None);
 
     let strict = RtConfig {
         require_rt: true,
@@ -322,7 +324,7 @@ fn env_var_simulates_eperm_in_a_child() {
     assert_eq!(st["sched_fifo"], false);
     assert_eq!(st["memory_locked"], false);
     let w = warnings(&st);
-    assert_eq!(w.len(), 2, "{w:?}");
+    assert_eq!(w.len(), 3, "{w:?}");
     assert!(w.iter().all(|w| w.contains("simulated")), "{w:?}");
 }
 
@@ -338,7 +340,10 @@ fn real_eperm_without_privileges_warns_and_strict_mode_refuses() {
     assert_eq!(st["priority"], serde_json::Value::Null);
     assert_eq!(st["memory_locked"], false);
     let w = warnings(&st);
-    assert_eq!(w.len(), 2, "one warning per refused item: {w:?}");
+    assert_eq!(w.len(), 3, "one warning per refused item: {w:?}");
+    assert!(w
+        .iter()
+        .any(|w| w.starts_with(&RtItem::WakeLatency.to_string())));
     assert!(w
         .iter()
         .any(|w| w.starts_with(&RtItem::MemoryLock.to_string())));
@@ -368,6 +373,12 @@ fn granted_or_warned_never_assumed() {
         .iter()
         .any(|w| w.starts_with(&RtItem::MemoryLock.to_string()));
     assert_ne!(locked, lock_warned, "{st}");
+    // The wake-up latency request is in force (read back) exactly when it was not refused.
+    let held = st["cpu_dma_latency_us"] == 0;
+    let wake_warned = w
+        .iter()
+        .any(|w| w.starts_with(&RtItem::WakeLatency.to_string()));
+    assert_ne!(held, wake_warned, "{st}");
     // Linux reports 0 slack for RT threads (the kernel never applies slack to them).
     let slack = st["timer_slack_ns"].as_u64().expect("u64");
     assert!(slack == 1 || (fifo && slack == 0), "{st}");

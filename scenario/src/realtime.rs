@@ -118,6 +118,7 @@ impl RealtimeSection {
         for p in [&mut self.controller, &mut self.sensors, &mut self.plant] {
             p.priority = 0;
             p.lock_memory = false;
+            p.cpu_dma_latency_us = -1;
         }
     }
 

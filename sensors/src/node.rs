@@ -5,6 +5,7 @@
 use crate::stage::{SensorEvent, SensorStage};
 use crate::truth::TrueKinematics;
 use crate::wire;
+use hdrhistogram::Histogram;
 use msgs::iceoryx2::node::Node;
 use msgs::iceoryx2::port::listener::Listener;
 use msgs::iceoryx2::port::notifier::Notifier;
@@ -13,13 +14,13 @@ use msgs::iceoryx2::port::subscriber::Subscriber;
 use msgs::iceoryx2::prelude::FileDescriptorBased;
 use msgs::{
     drain_into, listener, notifier, open_event, open_service, publisher, subscriber, Drained,
-    GpsSample, ImuSample, Inbox, ServiceError, ServiceNames, StateMeasurement, Topic, Transport,
-    TruthState,
+    GpsSample, ImuSample, Inbox, ServiceNames, StateMeasurement, Topic, Transport, TruthState,
 };
 use nalgebra::Vector3;
 use rt_runtime::process::TopicStats;
+use rt_runtime::shell::NodeSetupError;
 use rt_runtime::shell::{HealthFields, RtTask};
-use rt_runtime::{now_ns, wait_for_arrival, Arrival, ArrivalSource, Wake};
+use rt_runtime::{now_ns, wait_for_arrival, Arrival, ArrivalSource, HistogramSummary, Wake};
 use serde::Serialize;
 use std::collections::BTreeMap;
 
@@ -44,6 +45,12 @@ pub struct SensorsExtra {
     pub receive_errors: u64,
     /// Failed waits on the truth event (data-triggered).
     pub wait_errors: u64,
+    /// The emulated chain before the controller, per IMU (or sampled-truth) sample: the plant
+    /// state's boundary (the sample's stamp) → its publication by the plant (the plant's
+    /// wake-up lateness and step) …
+    pub boundary_to_truth_published: HistogramSummary,
+    /// … → the sample's publication here (the truth topic's wake-up and the sensor stage).
+    pub truth_to_sample_published: HistogramSummary,
 }
 
 /// True states one cycle can take (the truth topic's subscriber buffer).
@@ -67,6 +74,8 @@ pub struct SensorsNode {
     plant_step_s: f64,
     seq: [u64; 3],
     first: bool,
+    boundary_to_truth: Histogram<u64>,
+    truth_to_sample: Histogram<u64>,
     x: SensorsExtra,
 }
 
@@ -89,8 +98,10 @@ impl SensorsNode {
         plant_step_s: f64,
         profile: &str,
         stage: SensorStage,
-    ) -> Result<Self, ServiceError> {
+    ) -> Result<Self, NodeSetupError> {
         Ok(Self {
+            boundary_to_truth: rt_runtime::monitor::latency_histogram()?,
+            truth_to_sample: rt_runtime::monitor::latency_histogram()?,
             stage,
             truth_sub: subscriber(&open_service::<_, TruthState>(node, names)?)?,
             truth_listener: listener(&open_event(node, names, Topic::Truth)?)?,
@@ -124,6 +135,7 @@ impl SensorsNode {
             self.first = false;
         }
         let (run_id, start_ns, stamp) = (self.run_id, self.start_ns, m.header.stamp_ns);
+        let truth_published = m.header.publish_ns;
         let Self {
             stage,
             imu_pub,
@@ -133,12 +145,19 @@ impl SensorsNode {
             measured_ready,
             seq,
             x,
+            boundary_to_truth,
+            truth_to_sample,
             ..
         } = self;
+        let mut chain = |published: u64| {
+            boundary_to_truth.saturating_record(truth_published.saturating_sub(stamp));
+            truth_to_sample.saturating_record(published.saturating_sub(truth_published));
+        };
         stage.step(k, m.t, &kin, |event| {
             let sent = match event {
                 SensorEvent::Measured(s) => {
                     let msg = wire::measured(run_id, seq[2], stamp, now_ns(), &s);
+                    chain(msg.header.publish_ns);
                     seq[2] += 1;
                     let sent = meas_pub.send_copy(msg).map(|_| x.measured_published += 1);
                     sent.is_ok() && measured_ready.notify().is_ok()
@@ -150,6 +169,7 @@ impl SensorsNode {
                 }
                 SensorEvent::Imu(s) => {
                     let msg = wire::imu(run_id, seq[0], stamp, now_ns(), &s);
+                    chain(msg.header.publish_ns);
                     seq[0] += 1;
                     let sent = imu_pub.send_copy(msg).map(|_| x.imu_published += 1);
                     sent.is_ok() && imu_ready.notify().is_ok()
@@ -217,6 +237,8 @@ impl RtTask for SensorsNode {
         x.gps_dropped = c.gps_dropped;
         x.gps_outage_skipped = c.gps_outage_skipped;
         x.gps_delay_overflow = c.gps_delay_overflow;
+        x.boundary_to_truth_published = HistogramSummary::of(&self.boundary_to_truth);
+        x.truth_to_sample_published = HistogramSummary::of(&self.truth_to_sample);
         let mut topics = BTreeMap::new();
         topics.insert("truth".to_string(), TopicStats::of(&self.truth));
         (topics, x)

@@ -805,7 +805,9 @@ pub fn table(summary: &RunSummary, timing: &Value) -> String {
     }
     for (label, k) in [
         ("sensor→command", "imu_to_command"),
-        ("  of it publish→command", "publish_to_command"),
+        ("  boundary→truth sent", "boundary_to_truth_published"),
+        ("  truth→IMU sent", "truth_to_sample_published"),
+        ("  IMU sent→command", "publish_to_command"),
         ("sensor→plant", "imu_to_plant"),
     ] {
         let h = &sa[k];

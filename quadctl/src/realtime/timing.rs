@@ -191,6 +191,8 @@ pub fn sensor_to_actuator(processes: &serde_json::Map<String, Value>) -> Value {
     json!({
         "imu_to_command": pick("rt-controller", "imu_to_command"),
         "publish_to_command": pick("rt-controller", "publish_to_command"),
+        "boundary_to_truth_published": pick("sensors", "boundary_to_truth_published"),
+        "truth_to_sample_published": pick("sensors", "truth_to_sample_published"),
         "imu_to_plant": pick("plant-sim", "imu_to_plant"),
         "trigger": processes
             .get("rt-controller")
@@ -200,6 +202,8 @@ pub fn sensor_to_actuator(processes: &serde_json::Map<String, Value>) -> Value {
         "note": "stamp of the newest sensor sample a command was computed from (the plant \
                  state it was sampled at) to the command leaving the controller, and to its \
                  receipt by the plant cycle that reads it; publish_to_command: that sample's \
-                 publication by the sensors to the command leaving the controller",
+                 publication by the sensors to the command leaving the controller; the emulated chain \
+                 before it: boundary_to_truth_published (the plant's wake-up lateness and step) \
+                 and truth_to_sample_published (the truth topic's wake-up and the sensor stage)",
     })
 }
