@@ -5,6 +5,9 @@ use crate::airframe::{self, Aero, Airframe};
 use crate::disturbance::DisturbanceSchedule;
 use crate::dynamics::{self, PlantState};
 use crate::rk4::rk4_step;
+use crate::rotors::{MotorsConfig, Rotors};
+use crate::true_vehicle::{Payload, TruthConfig};
+use crate::wind::{AeroConfig, Wind};
 use nalgebra::Vector4;
 
 #[derive(Debug, Clone)]
@@ -19,6 +22,21 @@ pub struct Plant {
     last_u: Vector4<f64>,
     /// Times the ground plane stopped the vehicle.
     pub ground_contacts: u64,
+    /// Rotor dynamics and thrust coefficient (`[motors]`, `[truth]`); None: ideal rotors.
+    rotors: Option<Rotors>,
+    payload: Option<Payload>,
+    /// Drag, wind, gusts and turbulence (`[aero]`); None: still air, no drag.
+    wind: Option<Wind>,
+}
+
+/// The optional sections that make the vehicle real (all None: the paper's plant).
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Realism<'a> {
+    pub motors: Option<&'a MotorsConfig>,
+    pub truth: Option<&'a TruthConfig>,
+    pub aero: Option<&'a AeroConfig>,
+    /// Seeds the turbulence.
+    pub seed: u64,
 }
 
 impl Plant {
@@ -37,7 +55,55 @@ impl Plant {
             step_s,
             last_u: Vector4::new(params.hover_thrust(), 0.0, 0.0, 0.0),
             ground_contacts: 0,
+            rotors: None,
+            payload: None,
+            wind: None,
         }
+    }
+
+    /// The vehicle made real: `truth` replaces the nominal parameters it names, `motors` adds
+    /// the rotor dynamics, `aero` the air. All None leave the plant exactly as it was.
+    pub fn with_realism(mut self, r: Realism<'_>) -> Self {
+        let (motors, truth) = (r.motors, r.truth);
+        self.wind = r.aero.map(|a| Wind::new(a, self.step_s, r.seed));
+        if let Some(t) = truth {
+            self.params = t.airframe(&self.params);
+            self.payload = t.payload;
+            self.last_u = Vector4::new(self.params.hover_thrust(), 0.0, 0.0, 0.0);
+        }
+        let k = truth.map_or(1.0, TruthConfig::thrust_coefficient);
+        if motors.is_some() || k != 1.0 {
+            // At rest and hovering on the nominal coefficient, as the controller starts.
+            let hover = self.params.hover_thrust() / 4.0;
+            self.rotors = Some(Rotors::new(motors, k, self.params.f_max, hover));
+        }
+        self
+    }
+
+    /// The true parameters at scenario time `t` (the payload on from its time).
+    fn params_at(&self, t: f64) -> Airframe {
+        match self.payload {
+            Some(p) if t >= p.t_s => Airframe {
+                mass: self.params.mass + p.mass_kg,
+                ..self.params
+            },
+            _ => self.params,
+        }
+    }
+
+    /// The aerodynamic load on the vehicle in state `x` at `t`: the scheduled disturbances and
+    /// the drag on the air-relative velocity (its second derivative is not in `force_dd`).
+    fn load(&self, t: f64, x: &PlantState) -> Aero {
+        let mut a = self.disturbances.aero(t);
+        if let Some(w) = &self.wind {
+            a.force += w.drag_force(t, &dynamics::velocity(x));
+        }
+        a
+    }
+
+    /// The rotors' lag states, if they have dynamics.
+    pub fn rotor_states(&self) -> Option<[f64; 4]> {
+        self.rotors.as_ref().map(Rotors::state)
     }
 
     pub fn state(&self) -> &PlantState {
@@ -64,12 +130,33 @@ impl Plant {
     pub fn step(&mut self, commanded: &[f64; 4]) {
         let f = dynamics::clip_forces(&self.params, commanded);
         let u: Vector4<f64> = airframe::mix(&self.params, &f);
-        self.last_u = u;
-        let p = self.params;
-        let dist = &self.disturbances;
-        self.state = rk4_step(self.t, &self.state, self.step_s, |t, x| {
-            dynamics::derivative(&p, x, &u, &dist.aero(t))
-        });
+        let (t0, h) = (self.t, self.step_s);
+        let (state, last_u) = {
+            let this = &*self;
+            // With rotor dynamics every RK4 stage sees the exact lag at its time; ideal rotors
+            // hold the clipped command over the step.
+            let inputs = |t: f64| match &this.rotors {
+                Some(r) => airframe::mix(&this.params, &r.actual(&r.state_at(&f, t - t0))),
+                None => u,
+            };
+            let state = rk4_step(t0, &this.state, h, |t, x| {
+                dynamics::derivative(
+                    &this.params_at(t),
+                    x,
+                    &inputs(t),
+                    &this.disturbances.aero(t),
+                )
+            });
+            (state, inputs(t0 + h))
+        };
+        self.state = state;
+        self.last_u = last_u;
+        if let Some(r) = &mut self.rotors {
+            r.advance(&f, h);
+        }
+        if let Some(w) = &mut self.wind {
+            w.step();
+        }
         self.steps += 1;
         // Time from the step count, so 80 000 steps of 1 ms end at exactly 80 s.
         self.t = self.steps as f64 * self.step_s;
@@ -79,7 +166,12 @@ impl Plant {
     /// True NED acceleration now (m/s²), with the inputs of the last step held: what an
     /// accelerometer senses (as specific force) at this instant.
     pub fn acceleration(&self) -> nalgebra::Vector3<f64> {
-        let d = dynamics::derivative(&self.params, &self.state, &self.last_u, &self.aero(self.t));
+        let d = dynamics::derivative(
+            &self.params_at(self.t),
+            &self.state,
+            &self.last_u,
+            &self.load(self.t, &self.state),
+        );
         dynamics::velocity(&d)
     }
 

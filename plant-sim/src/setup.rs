@@ -7,7 +7,10 @@ use crate::airframe::Airframe;
 use crate::command::StaleCommand;
 use crate::disturbance::{Disturbance, DisturbanceSchedule};
 use crate::dynamics;
-use crate::plant::Plant;
+use crate::plant::{Plant, Realism};
+use crate::rotors::MotorsConfig;
+use crate::true_vehicle::TruthConfig;
+use crate::wind::AeroConfig;
 use rt_runtime::ProcessRealtime;
 use serde::{Deserialize, Serialize};
 
@@ -38,6 +41,15 @@ pub struct PlantSetup {
     pub disturbances: Vec<Disturbance>,
     #[serde(default)]
     pub mission_period_s: Option<f64>,
+    #[serde(default)]
+    pub motors: Option<MotorsConfig>,
+    #[serde(default)]
+    pub truth: Option<TruthConfig>,
+    #[serde(default)]
+    pub aero: Option<AeroConfig>,
+    /// Seeds the turbulence.
+    #[serde(default)]
+    pub seed: u64,
     #[serde(default)]
     pub realtime: PlantRealtime,
 }
@@ -70,6 +82,15 @@ impl PlantSetup {
             .stale_command
             .validate()
             .map_err(|e| e.to_string())?;
+        if let Some(m) = &s.motors {
+            m.validate().map_err(|e| e.to_string())?;
+        }
+        if let Some(t) = &s.truth {
+            t.validate(&s.vehicle).map_err(|e| e.to_string())?;
+        }
+        if let Some(a) = &s.aero {
+            a.validate().map_err(|e| e.to_string())?;
+        }
         Ok(s)
     }
 
@@ -81,5 +102,11 @@ impl PlantSetup {
             dynamics::at_rest(self.initial.position, self.initial.yaw),
             self.plant.step_s,
         )
+        .with_realism(Realism {
+            motors: self.motors.as_ref(),
+            truth: self.truth.as_ref(),
+            aero: self.aero.as_ref(),
+            seed: self.seed,
+        })
     }
 }

@@ -374,9 +374,11 @@ mod tests {
         assert!(!st.memory_locked);
         assert!(!st.sched_fifo);
         assert_eq!(st.priority, None);
-        assert_eq!(st.warnings.len(), 2, "{:?}", st.warnings);
+        assert_eq!(st.warnings.len(), 3, "{:?}", st.warnings);
         assert!(st.warnings.iter().any(|w| w.contains("mlockall")));
         assert!(st.warnings.iter().any(|w| w.contains("SCHED_FIFO")));
+        assert!(st.warnings.iter().any(|w| w.contains("cpu_dma_latency")));
+        assert_eq!(st.cpu_dma_latency_us, None);
         let json = serde_json::to_string(&st).expect("serialize");
         assert!(json.contains("\"warnings\""));
     }

@@ -74,6 +74,15 @@ pub struct Scenario {
     /// phase, which lockstep models).
     #[serde(default)]
     pub realtime: RealtimeSection,
+    /// Rotor dynamics (`plant_sim::rotors`); absent: ideal rotors, the paper's.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub motors: Option<plant_sim::MotorsConfig>,
+    /// The true vehicle where it differs from `[vehicle]` (`plant_sim::true_vehicle`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub truth: Option<plant_sim::TruthConfig>,
+    /// Drag, wind, gusts and Dryden turbulence (`plant_sim::wind`); absent: still air.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub aero: Option<plant_sim::AeroConfig>,
 }
 
 fn range(field: &str, v: f64, lo: f64, hi: f64, lo_open: bool) -> Result<(), ConfigError> {
@@ -236,6 +245,15 @@ impl Scenario {
         self.validate_sensors()?;
         self.estimator.validate()?;
         self.realtime.validate(usize::MAX)?;
+        if let Some(m) = &self.motors {
+            m.validate()?;
+        }
+        if let Some(t) = &self.truth {
+            t.validate(&self.nominal_airframe())?;
+        }
+        if let Some(a) = &self.aero {
+            a.validate()?;
+        }
         Ok(design)
     }
 
@@ -304,9 +322,17 @@ impl Scenario {
         DisturbanceSchedule::new(self.disturbances.clone()).repeating(self.mission_period_s)
     }
 
-    /// The true vehicle the plant flies: today the `[vehicle]` section the controller's nominal
-    /// model is built from too.
+    /// The true vehicle the plant flies: `[vehicle]` (the controller's nominal model) with
+    /// `[truth]`'s values (before any payload change).
     pub fn airframe(&self) -> Airframe {
+        let nominal = self.nominal_airframe();
+        self.truth
+            .as_ref()
+            .map_or(nominal, |t| t.airframe(&nominal))
+    }
+
+    /// `[vehicle]` as an airframe.
+    fn nominal_airframe(&self) -> Airframe {
         let v = &self.vehicle;
         Airframe {
             mass: v.mass,
@@ -323,11 +349,17 @@ impl Scenario {
     /// The plant at the initial condition, time 0.
     pub fn plant(&self) -> Plant {
         Plant::new(
-            self.airframe(),
+            self.nominal_airframe(),
             self.disturbance_schedule(),
             self.initial_state(),
             self.plant.step_s,
         )
+        .with_realism(plant_sim::Realism {
+            motors: self.motors.as_ref(),
+            truth: self.truth.as_ref(),
+            aero: self.aero.as_ref(),
+            seed: self.seed,
+        })
     }
 
     pub fn initial_state(&self) -> PlantState {
