@@ -70,6 +70,11 @@ pub struct LockstepSection {
     pub controllers: Vec<ControllerThroughput>,
     pub thread: String,
     pub steal: Steal,
+    /// Monte Carlo campaign throughput (`quadctl campaign`, every core), if measured.
+    #[serde(default)]
+    pub campaign: Option<crate::throughput::CampaignThroughput>,
+    #[serde(default)]
+    pub campaign_steal: Option<Steal>,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -543,6 +548,13 @@ impl BenchReport {
                 c.max_wall_s,
                 c.median_real_time_factor,
                 c.median_plant_steps_per_s
+            );
+        }
+        if let Some(c) = &self.lockstep.campaign {
+            let _ = writeln!(
+                s,
+                "\nCampaign throughput (`quadctl campaign`, the paper mission with truth sensors, {} controllers, {} threads): {} runs in {:.2} s = **{:.1} runs/s**, 1000 runs in {:.1} s at that rate.",
+                c.controllers, c.threads, c.runs, c.wall_s, c.runs_per_s, c.projected_1000_runs_s
             );
         }
         let _ = writeln!(

@@ -54,6 +54,8 @@ pub struct SuiteConfig {
 pub struct Plan {
     pub step: StepCostConfig,
     pub lockstep_runs: usize,
+    /// Runs of the campaign-throughput measurement.
+    pub campaign_runs: u64,
     /// (rate Hz, cycles per round).
     pub jitter: Vec<(f64, u64)>,
     pub jitter_rounds: usize,
@@ -81,6 +83,7 @@ impl Plan {
                 clock_samples: 100_000,
             },
             lockstep_runs: 1,
+            campaign_runs: 100,
             jitter: vec![(1000.0, 3000), (100.0, 500)],
             jitter_rounds: 2,
             ipc_rounds: 2,
@@ -103,6 +106,7 @@ impl Plan {
                 clock_samples: 1_000_000,
             },
             lockstep_runs: 5,
+            campaign_runs: 1000,
             jitter: vec![(1000.0, 15_000), (100.0, 2_500)],
             jitter_rounds: 4,
             ipc_rounds: 4,
@@ -966,6 +970,21 @@ fn target_rows(report: &BenchReport) -> Vec<TargetCheck> {
             "",
         ));
     }
+    let c = report.lockstep.campaign;
+    t.push(target(
+        "campaign: 1000 runs × 2 controllers, paper mission, truth sensors",
+        "≤ 60 s",
+        c.map(|c| c.projected_1000_runs_s),
+        "s",
+        60.0,
+        true,
+        &c.map_or("not measured".into(), |c| {
+            format!(
+                "projected from {} runs in {:.2} s on {} threads ({:.1} runs/s)",
+                c.runs, c.wall_s, c.threads, c.runs_per_s
+            )
+        }),
+    ));
     t
 }
 
@@ -1034,6 +1053,7 @@ pub fn run(
     cfg: &SuiteConfig,
     scenario: &Scenario,
     lockstep: &mut (dyn FnMut(usize) -> Result<LockstepOutcome, String> + Send),
+    campaign: &mut dyn FnMut(u64) -> Result<throughput::CampaignThroughput, String>,
     log: &mut dyn FnMut(&str),
 ) -> Result<Outputs, SuiteError> {
     let t_start = Instant::now();
@@ -1078,6 +1098,8 @@ pub fn run(
     });
     let ls_steal = meter.stop();
     let ls = ls.map_err(SuiteError::Lockstep)?;
+
+    let (campaign, campaign_steal) = campaign_throughput(&plan, campaign, log, &mut notes);
 
     let mut ctx = Ctx {
         cfg,
@@ -1128,6 +1150,8 @@ pub fn run(
             controllers: ls,
             thread: ls_thread,
             steal: ls_steal,
+            campaign,
+            campaign_steal: Some(campaign_steal),
         },
         loop_jitter: Conditions {
             idle: jitter_idle,
@@ -1144,6 +1168,29 @@ pub fn run(
     };
     report.targets = targets(&report);
     Ok(Outputs { report, hists })
+}
+
+/// Measurement 2b: the campaign's runs per second (a failure is a note, not an error).
+fn campaign_throughput(
+    plan: &Plan,
+    campaign: &mut dyn FnMut(u64) -> Result<throughput::CampaignThroughput, String>,
+    log: &mut dyn FnMut(&str),
+    notes: &mut Vec<String>,
+) -> (Option<throughput::CampaignThroughput>, Steal) {
+    log(&format!(
+        "campaign throughput: {} runs of the paper mission on every core",
+        plan.campaign_runs
+    ));
+    let meter = StealMeter::start();
+    let result = campaign(plan.campaign_runs);
+    let steal = meter.stop();
+    match result {
+        Ok(c) => (Some(c), steal),
+        Err(e) => {
+            notes.push(format!("campaign throughput not measured: {e}"));
+            (None, steal)
+        }
+    }
 }
 
 /// The first note of an emulated run.

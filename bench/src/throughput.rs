@@ -128,3 +128,30 @@ mod tests {
         assert_eq!(r, Err("boom"));
     }
 }
+
+/// Measurement 2b: Monte Carlo campaign throughput, the paper mission (truth sensors) with
+/// every controller, `runs` runs on every core (`quadctl campaign`, handed in as a closure).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct CampaignThroughput {
+    pub runs: u64,
+    pub controllers: u64,
+    pub threads: u64,
+    pub wall_s: f64,
+    pub runs_per_s: f64,
+    /// Wall time 1000 runs would take at this rate (the campaign issue's target: ≤ 60 s).
+    pub projected_1000_runs_s: f64,
+}
+
+impl CampaignThroughput {
+    pub fn new(runs: u64, controllers: u64, threads: u64, wall_s: f64) -> Self {
+        let runs_per_s = runs as f64 / wall_s.max(1e-9);
+        Self {
+            runs,
+            controllers,
+            threads,
+            wall_s,
+            runs_per_s,
+            projected_1000_runs_s: 1000.0 / runs_per_s.max(1e-12),
+        }
+    }
+}

@@ -57,11 +57,19 @@ pub enum ControllerKind {
 }
 
 impl ControllerKind {
+    /// Every kind, in the order reports list them.
+    pub const ALL: [ControllerKind; 2] = [ControllerKind::Adrc, ControllerKind::Fl];
+
     pub fn name(self) -> &'static str {
         match self {
             ControllerKind::Adrc => "adrc",
             ControllerKind::Fl => "fl",
         }
+    }
+
+    /// The kind named `name` (as [`ControllerKind::name`] spells it).
+    pub fn parse(name: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|k| k.name() == name)
     }
 
     /// The law of this kind for `design`: the one place a kind becomes a controller (add a

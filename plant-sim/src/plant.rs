@@ -140,12 +140,7 @@ impl Plant {
                 None => u,
             };
             let state = rk4_step(t0, &this.state, h, |t, x| {
-                dynamics::derivative(
-                    &this.params_at(t),
-                    x,
-                    &inputs(t),
-                    &this.disturbances.aero(t),
-                )
+                dynamics::derivative(&this.params_at(t), x, &inputs(t), &this.load(t, x))
             });
             (state, inputs(t0 + h))
         };
@@ -190,5 +185,109 @@ impl Plant {
                 self.ground_contacts += 1;
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rotors::MotorsConfig;
+    use crate::true_vehicle::{Payload, TruthConfig};
+    use crate::wind::AeroConfig;
+
+    const AIRFRAME: Airframe = Airframe {
+        mass: 0.65,
+        ix: 0.0073,
+        iy: 0.0073,
+        iz: 0.013,
+        d: 0.23,
+        mu: 0.05,
+        g: 9.81,
+        f_max: 5.0,
+    };
+
+    fn plant(r: Realism<'_>) -> Plant {
+        Plant::new(
+            AIRFRAME,
+            DisturbanceSchedule::new(Vec::new()),
+            dynamics::at_rest([0.0, 0.0, -5.0], 0.0),
+            0.001,
+        )
+        .with_realism(r)
+    }
+
+    fn hover() -> [f64; 4] {
+        [AIRFRAME.hover_thrust() / 4.0; 4]
+    }
+
+    /// Steps `n` times with `f`; returns the NED velocity.
+    fn fly(p: &mut Plant, f: [f64; 4], n: usize) -> nalgebra::Vector3<f64> {
+        for _ in 0..n {
+            p.step(&f);
+        }
+        dynamics::velocity(p.state())
+    }
+
+    #[test]
+    fn wind_pushes_through_the_drag_on_the_dynamics_and_the_accelerometer() {
+        let aero = AeroConfig {
+            drag: [0.5, 0.5, 0.5],
+            wind_mps: [2.0, 0.0, 0.0],
+            ..AeroConfig::default()
+        };
+        let mut p = plant(Realism {
+            aero: Some(&aero),
+            ..Realism::default()
+        });
+        let v = fly(&mut p, hover(), 100);
+        // m v' = 0.5 (2 − v): v = 2 (1 − e^(−0.5 t/m)) after 0.1 s.
+        let expected = 2.0 * (1.0 - (-0.5 * 0.1 / 0.65f64).exp());
+        assert!(
+            (v[0] - expected).abs() < 1e-6 * expected,
+            "{v} vs {expected}"
+        );
+        assert!(p.acceleration()[0] > 1.4, "{}", p.acceleration());
+        // Still air and no drag: hover stays hover.
+        let mut p = plant(Realism::default());
+        assert!(fly(&mut p, hover(), 100).norm() < 1e-9);
+    }
+
+    #[test]
+    fn a_motor_lag_delays_the_climb_and_a_payload_sinks_the_hover() {
+        let climb = [AIRFRAME.hover_thrust() / 4.0 + 0.5; 4];
+        let mut ideal = plant(Realism::default());
+        let m = MotorsConfig {
+            tau_up_s: 0.05,
+            tau_down_s: 0.05,
+            thrust_scale: 1.0,
+            efficiency: [1.0; 4],
+        };
+        let mut lagged = plant(Realism {
+            motors: Some(&m),
+            ..Realism::default()
+        });
+        // After 50 ms (one τ) the lagged climb rate is behind: ∫(1 − e^(−t/τ)) = τ(1/e) of τ.
+        let vi = fly(&mut ideal, climb, 50)[2];
+        let vl = fly(&mut lagged, climb, 50)[2];
+        assert!(vi < 0.0 && vl < 0.0, "{vi} {vl}");
+        let ratio = vl / vi;
+        assert!((ratio - (-1.0f64).exp()).abs() < 0.01, "{ratio}");
+        let t = TruthConfig {
+            payload: Some(Payload {
+                t_s: 0.05,
+                mass_kg: 0.1,
+            }),
+            ..TruthConfig::default()
+        };
+        let mut p = plant(Realism {
+            truth: Some(&t),
+            ..Realism::default()
+        });
+        // Hover until the step that ends on the payload's time (its last RK4 stage sees it).
+        assert!(fly(&mut p, hover(), 49)[2].abs() < 1e-9);
+        // Then g·0.1/0.75 downward: 50 ms of it after 100 steps, within the one shared step.
+        let v = fly(&mut p, hover(), 51)[2];
+        let expected = 9.81 * 0.1 / 0.75 * 0.05;
+        assert!((v - expected).abs() < 0.02 * expected, "{v} vs {expected}");
     }
 }

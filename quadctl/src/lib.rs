@@ -1,6 +1,7 @@
 //! The library behind the `quadctl` command: lockstep runs that compose the plant, the sampled
 //! measurement and a controller in simulated time, their summaries, CSV time series and plots.
 
+pub mod campaign;
 pub mod doctor;
 pub mod lockstep;
 #[cfg(feature = "plots")]

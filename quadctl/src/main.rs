@@ -27,6 +27,7 @@ enum Command {
     Doctor(commands::doctor::DoctorArgs),
     Bench(commands::bench::BenchArgs),
     Run(commands::run::RunArgs),
+    Campaign(commands::campaign::CampaignArgs),
 }
 
 fn main() {
@@ -41,6 +42,7 @@ fn main() {
         Command::Doctor(a) => commands::doctor::run(a),
         Command::Run(a) => commands::run::run(a),
         Command::Bench(a) => commands::bench::run(a),
+        Command::Campaign(a) => commands::campaign::run(a),
     };
     if let Err(e) = result {
         eprintln!("error: {e:#}");

@@ -245,6 +245,12 @@ impl Scenario {
         self.validate_sensors()?;
         self.estimator.validate()?;
         self.realtime.validate(usize::MAX)?;
+        self.validate_realism()?;
+        Ok(design)
+    }
+
+    /// The optional sections that make the plant richer than the controller's model.
+    fn validate_realism(&self) -> Result<(), ConfigError> {
         if let Some(m) = &self.motors {
             m.validate()?;
         }
@@ -254,7 +260,7 @@ impl Scenario {
         if let Some(a) = &self.aero {
             a.validate()?;
         }
-        Ok(design)
+        Ok(())
     }
 
     fn validate_sensors(&self) -> Result<(), ConfigError> {

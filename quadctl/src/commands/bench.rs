@@ -82,8 +82,10 @@ pub fn run(a: BenchArgs) -> Result<()> {
     };
     let scenario = Scenario::paper();
     let mut runner = |i: usize| lockstep_outcome(&scenario, i);
+    let mut campaign =
+        |runs: u64| campaign_throughput(&scenario, runs).map_err(|e| format!("{e:#}"));
     let mut log = |line: &str| eprintln!("bench: {line}");
-    let out = suite::run(&cfg, &scenario, &mut runner, &mut log)?;
+    let out = suite::run(&cfg, &scenario, &mut runner, &mut campaign, &mut log)?;
     bench::report::write_all(&a.out, &out.report, &out.hists)
         .with_context(|| format!("writing the results to {}", a.out.display()))?;
     let mut text = out.report.tables();
@@ -97,4 +99,34 @@ pub fn run(a: BenchArgs) -> Result<()> {
     ));
     super::say(&text);
     Ok(())
+}
+
+/// `runs` campaign runs of `scenario` (no parameters drawn), both controllers, every core.
+fn campaign_throughput(
+    scenario: &Scenario,
+    runs: u64,
+) -> Result<bench::throughput::CampaignThroughput> {
+    use quadctl::campaign::spec::{Campaign, Spec, SuccessRule};
+    let spec = Spec {
+        name: "bench".into(),
+        base: "paper".into(),
+        controllers: vec!["adrc".into(), "fl".into()],
+        seed: 1,
+        runs,
+        success: SuccessRule { max_error_m: 1.0 },
+        parameters: Vec::new(),
+    };
+    let c = Campaign::new(spec, scenario.clone())?;
+    let threads = rayon::current_num_threads() as u64;
+    let started = std::time::Instant::now();
+    let rows = c.run(runs, quadctl::campaign::Shard::ALL, 0, &|_| {})?;
+    let wall = started.elapsed().as_secs_f64();
+    anyhow::ensure!(
+        rows.len() as u64 == 2 * runs,
+        "{} rows for {runs} runs",
+        rows.len()
+    );
+    Ok(bench::throughput::CampaignThroughput::new(
+        runs, 2, threads, wall,
+    ))
 }

@@ -1,6 +1,7 @@
 //! One module per `quadctl` subcommand: its clap arguments and its `run`.
 
 pub mod bench;
+pub mod campaign;
 pub mod compare;
 pub mod compare_runs;
 pub mod doctor;

@@ -49,13 +49,30 @@ pub fn run(a: SimArgs) -> Result<()> {
     if let Some(seed) = a.seed {
         scenario.seed = seed;
     }
-    let (out, no_plots) = (a.out, a.no_plots);
-    let out = out.unwrap_or_else(|| Path::new("runs").join(&scenario.name));
-    report::prepare_out_dir(&out)?;
+    let out = a
+        .out
+        .unwrap_or_else(|| Path::new("runs").join(&scenario.name));
+    fly_and_write(
+        &scenario,
+        &[ControllerKind::Adrc, ControllerKind::Fl],
+        &out,
+        a.no_plots,
+    )
+}
+
+/// Flies `kinds` on `scenario` in lockstep and writes what `quadctl sim` writes into `out`:
+/// summary.json, timeseries.csv and (unless `no_plots`) the figures.
+pub fn fly_and_write(
+    scenario: &Scenario,
+    kinds: &[ControllerKind],
+    out: &Path,
+    no_plots: bool,
+) -> Result<()> {
+    report::prepare_out_dir(out)?;
     let started = Instant::now();
-    let records: Vec<RunRecord> = [ControllerKind::Adrc, ControllerKind::Fl]
-        .into_iter()
-        .map(|k| lockstep::run(&scenario, k))
+    let records: Vec<RunRecord> = kinds
+        .iter()
+        .map(|&k| lockstep::run(scenario, k))
         .collect::<Result<_, _>>()?;
     let wall_time_s = started.elapsed().as_secs_f64();
     let controllers: BTreeMap<String, ControllerSummary> = records
@@ -69,10 +86,10 @@ pub fn run(a: SimArgs) -> Result<()> {
         wall_time_s,
         controllers,
     };
-    report::write_summary(&out, &summary)?;
-    report::write_timeseries(&out, &records)?;
+    report::write_summary(out, &summary)?;
+    report::write_timeseries(out, &records)?;
     if !no_plots {
-        write_plots(&out, &records, &scenario)?;
+        write_plots(out, &records, scenario)?;
     }
     super::say(&summary.table());
     super::say(&format!("wrote {}\n", out.display()));

@@ -1,0 +1,449 @@
+//! The campaign spec (TOML): a base scenario, the controllers, one distribution per parameter
+//! (a dotted scenario key), the success rule and a seed. Run `i` is a pure function of
+//! (spec, seed, i): its parameters and its scenario seed come from a ChaCha stream of its own,
+//! so any run can be redone alone, in any order, on any machine, and every controller meets
+//! the same draw (common random numbers).
+
+use anyhow::{bail, Context, Result};
+use control_core::controller::ControllerKind;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution as _, StandardNormal};
+use scenario::Scenario;
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// How one parameter is drawn.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Distribution {
+    Fixed {
+        value: toml::Value,
+    },
+    Uniform {
+        low: f64,
+        high: f64,
+    },
+    Normal {
+        mean: f64,
+        std: f64,
+    },
+    LogUniform {
+        low: f64,
+        high: f64,
+    },
+    Choice {
+        values: Vec<toml::Value>,
+    },
+    /// A sweep: run `i` takes point `i mod steps` of `steps` evenly spaced from low to high.
+    Grid {
+        low: f64,
+        high: f64,
+        steps: u32,
+    },
+}
+
+/// `[[parameters]]`: `key`, `dist` and the fields of that distribution.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(try_from = "RawParameter", into = "RawParameter")]
+pub struct Parameter {
+    /// A dotted scenario key, e.g. `motors.tau_up_s`, `truth.mass`, `aero.turbulence.severity`.
+    pub key: String,
+    pub dist: Distribution,
+    /// Multiply the drawn value by this scenario key's base value (e.g. `vehicle.mass`: a draw
+    /// of 1.2 is +20 %).
+    pub relative_to: Option<String>,
+}
+
+/// The TOML form: every field any distribution has; unknown keys are refused, and so are the
+/// fields the named distribution does not take.
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawParameter {
+    key: String,
+    dist: String,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    value: Option<toml::Value>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    values: Option<Vec<toml::Value>>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    low: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    high: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    mean: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    std: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    steps: Option<u32>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    relative_to: Option<String>,
+}
+
+const DISTRIBUTIONS: &str = "fixed, uniform, normal, log-uniform, choice, grid";
+
+impl TryFrom<RawParameter> for Parameter {
+    type Error = String;
+
+    fn try_from(r: RawParameter) -> Result<Self, String> {
+        let key = r.key.clone();
+        let need = |name: &str, v: Option<f64>| {
+            v.ok_or_else(|| format!("parameter `{key}`: dist = \"{}\" needs `{name}`", r.dist))
+        };
+        let given: Vec<&str> = [
+            ("value", r.value.is_some()),
+            ("values", r.values.is_some()),
+            ("low", r.low.is_some()),
+            ("high", r.high.is_some()),
+            ("mean", r.mean.is_some()),
+            ("std", r.std.is_some()),
+            ("steps", r.steps.is_some()),
+        ]
+        .iter()
+        .filter(|(_, g)| *g)
+        .map(|(n, _)| *n)
+        .collect();
+        let (dist, takes): (Distribution, &[&str]) = match r.dist.as_str() {
+            "fixed" => (
+                Distribution::Fixed {
+                    value: r.value.clone().ok_or_else(|| format!("parameter `{key}`: dist = \"fixed\" needs `value`"))?,
+                },
+                &["value"],
+            ),
+            "uniform" => (
+                Distribution::Uniform {
+                    low: need("low", r.low)?,
+                    high: need("high", r.high)?,
+                },
+                &["low", "high"],
+            ),
+            "normal" => (
+                Distribution::Normal {
+                    mean: need("mean", r.mean)?,
+                    std: need("std", r.std)?,
+                },
+                &["mean", "std"],
+            ),
+            "log-uniform" => (
+                Distribution::LogUniform {
+                    low: need("low", r.low)?,
+                    high: need("high", r.high)?,
+                },
+                &["low", "high"],
+            ),
+            "choice" => (
+                Distribution::Choice {
+                    values: r.values.clone().ok_or_else(|| format!("parameter `{key}`: dist = \"choice\" needs `values`"))?,
+                },
+                &["values"],
+            ),
+            "grid" => (
+                Distribution::Grid {
+                    low: need("low", r.low)?,
+                    high: need("high", r.high)?,
+                    steps: r.steps.ok_or_else(|| format!("parameter `{key}`: dist = \"grid\" needs `steps`"))?,
+                },
+                &["low", "high", "steps"],
+            ),
+            other => {
+                return Err(format!(
+                    "parameter `{key}`: dist = \"{other}\" is not a distribution (allowed: {DISTRIBUTIONS})"
+                ))
+            }
+        };
+        if let Some(extra) = given.iter().find(|g| !takes.contains(g)) {
+            return Err(format!(
+                "parameter `{key}`: `{extra}` is not a field of dist = \"{}\" (it takes: {})",
+                r.dist,
+                takes.join(", ")
+            ));
+        }
+        Ok(Parameter {
+            key: r.key,
+            dist,
+            relative_to: r.relative_to,
+        })
+    }
+}
+
+impl From<Parameter> for RawParameter {
+    fn from(p: Parameter) -> Self {
+        let mut r = RawParameter {
+            key: p.key,
+            relative_to: p.relative_to,
+            ..RawParameter::default()
+        };
+        match p.dist {
+            Distribution::Fixed { value } => {
+                r.dist = "fixed".into();
+                r.value = Some(value);
+            }
+            Distribution::Uniform { low, high } => {
+                r.dist = "uniform".into();
+                (r.low, r.high) = (Some(low), Some(high));
+            }
+            Distribution::Normal { mean, std } => {
+                r.dist = "normal".into();
+                (r.mean, r.std) = (Some(mean), Some(std));
+            }
+            Distribution::LogUniform { low, high } => {
+                r.dist = "log-uniform".into();
+                (r.low, r.high) = (Some(low), Some(high));
+            }
+            Distribution::Choice { values } => {
+                r.dist = "choice".into();
+                r.values = Some(values);
+            }
+            Distribution::Grid { low, high, steps } => {
+                r.dist = "grid".into();
+                (r.low, r.high, r.steps) = (Some(low), Some(high), Some(steps));
+            }
+        }
+        r
+    }
+}
+
+/// A run succeeds when the vehicle is not lost, never touched the ground, and its largest
+/// position error against the reference χ1 stays below `max_error_m`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SuccessRule {
+    pub max_error_m: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Spec {
+    pub name: String,
+    /// Path of the base scenario (relative to the spec file), or `paper` for the embedded one.
+    pub base: String,
+    pub controllers: Vec<String>,
+    pub seed: u64,
+    /// Runs when `--runs` is not given.
+    #[serde(default = "thousand")]
+    pub runs: u64,
+    pub success: SuccessRule,
+    #[serde(default)]
+    pub parameters: Vec<Parameter>,
+}
+
+fn thousand() -> u64 {
+    1000
+}
+
+/// A spec with its base scenario resolved: everything a run needs.
+#[derive(Debug, Clone)]
+pub struct Campaign {
+    pub spec: Spec,
+    pub base: Scenario,
+    pub kinds: Vec<ControllerKind>,
+}
+
+/// One run's draw: its scenario seed and its parameter values, in spec order.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Draw {
+    pub index: u64,
+    pub seed: u64,
+    pub values: Vec<toml::Value>,
+}
+
+impl Spec {
+    pub fn from_toml_str(text: &str, origin: &str) -> Result<Self> {
+        let s: Spec = toml::from_str(text).with_context(|| format!("campaign spec {origin}"))?;
+        s.validate()
+            .with_context(|| format!("campaign spec {origin}"))?;
+        Ok(s)
+    }
+
+    /// Range checks naming the field (the parameters' keys are checked on the scenario).
+    pub fn validate(&self) -> Result<()> {
+        if self.controllers.is_empty() {
+            bail!("controllers = []: at least one controller (allowed: adrc, fl)");
+        }
+        for c in &self.controllers {
+            if ControllerKind::parse(c).is_none() {
+                bail!("controllers: `{c}` is not a controller (allowed: adrc, fl)");
+            }
+        }
+        if self.runs == 0 {
+            bail!("runs = 0: out of range (allowed: >= 1)");
+        }
+        let m = self.success.max_error_m;
+        if !(m.is_finite() && m > 0.0) {
+            bail!("success.max_error_m = {m}: out of range (allowed: > 0)");
+        }
+        for (i, p) in self.parameters.iter().enumerate() {
+            let f = |k: &str| format!("parameters[{i}].{k}");
+            match &p.dist {
+                Distribution::Uniform { low, high } if !(low.is_finite() && high > low) => {
+                    bail!(
+                        "{} = {high}: must exceed low = {low} (both finite)",
+                        f("high")
+                    )
+                }
+                Distribution::Normal { std, mean } if !(mean.is_finite() && *std >= 0.0) => {
+                    bail!(
+                        "{} = {std}: out of range (allowed: std >= 0, mean finite)",
+                        f("std")
+                    )
+                }
+                Distribution::LogUniform { low, high } if !(*low > 0.0 && high > low) => {
+                    bail!(
+                        "{} = {low}, high = {high}: out of range (allowed: 0 < low < high)",
+                        f("low")
+                    )
+                }
+                Distribution::Choice { values } if values.is_empty() => {
+                    bail!("{} = []: at least one value", f("values"))
+                }
+                Distribution::Grid { low, high, steps }
+                    if !(low.is_finite() && high.is_finite() && *steps >= 1) =>
+                {
+                    bail!(
+                        "{} = {steps}: out of range (allowed: >= 1, low and high finite)",
+                        f("steps")
+                    )
+                }
+                _ => {}
+            }
+        }
+        Ok(())
+    }
+}
+
+impl Campaign {
+    /// Reads the spec at `path` and its base scenario.
+    pub fn load(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("cannot read campaign spec {}", path.display()))?;
+        let spec = Spec::from_toml_str(&text, &path.display().to_string())?;
+        let base = if spec.base == "paper" {
+            Scenario::paper()
+        } else {
+            let dir = path.parent().unwrap_or(Path::new("."));
+            Scenario::load(&dir.join(&spec.base))?
+        };
+        Self::new(spec, base)
+    }
+
+    pub fn new(spec: Spec, base: Scenario) -> Result<Self> {
+        spec.validate()?;
+        let kinds = spec
+            .controllers
+            .iter()
+            .filter_map(|c| ControllerKind::parse(c))
+            .collect();
+        let c = Self { spec, base, kinds };
+        // Every key must land: the first run's scenario is built and validated here.
+        c.scenario(&c.draw(0)).context("campaign spec")?;
+        Ok(c)
+    }
+
+    /// The draw of run `index`.
+    pub fn draw(&self, index: u64) -> Draw {
+        let mut rng = ChaCha8Rng::seed_from_u64(self.spec.seed);
+        rng.set_stream(index);
+        let seed = rand::RngExt::random::<u64>(&mut rng);
+        let values = self
+            .spec
+            .parameters
+            .iter()
+            .map(|p| draw_one(&p.dist, index, &mut rng))
+            .collect();
+        Draw {
+            index,
+            seed,
+            values,
+        }
+    }
+
+    /// The scenario of a draw: the base with the run's seed and every parameter set, validated.
+    pub fn scenario(&self, d: &Draw) -> Result<Scenario> {
+        let mut doc = toml::Value::try_from(&self.base).context("serializing the base scenario")?;
+        set(
+            &mut doc,
+            "seed",
+            toml::Value::Integer(d.seed as i64 & i64::MAX),
+        )?;
+        for (p, v) in self.spec.parameters.iter().zip(&d.values) {
+            let v = match &p.relative_to {
+                Some(r) => {
+                    let base = get(&doc, r).and_then(as_f64).with_context(|| {
+                        format!("relative_to = {r}: not a number in the base scenario")
+                    })?;
+                    let x = as_f64(v)
+                        .with_context(|| format!("{}: a relative draw must be a number", p.key))?;
+                    toml::Value::Float(base * x)
+                }
+                None => v.clone(),
+            };
+            set(&mut doc, &p.key, v)?;
+        }
+        let text = toml::to_string(&doc).context("serializing the run's scenario")?;
+        Ok(Scenario::from_toml_str(&text, &format!("run {}", d.index))?)
+    }
+}
+
+fn draw_one(d: &Distribution, index: u64, rng: &mut ChaCha8Rng) -> toml::Value {
+    let u = |rng: &mut ChaCha8Rng| rand::RngExt::random::<f64>(rng);
+    match d {
+        Distribution::Fixed { value } => value.clone(),
+        Distribution::Uniform { low, high } => toml::Value::Float(low + (high - low) * u(rng)),
+        Distribution::Normal { mean, std } => {
+            let z: f64 = StandardNormal.sample(rng);
+            toml::Value::Float(mean + std * z)
+        }
+        Distribution::LogUniform { low, high } => {
+            toml::Value::Float((low.ln() + (high.ln() - low.ln()) * u(rng)).exp())
+        }
+        Distribution::Choice { values } => {
+            let i = ((u(rng) * values.len() as f64) as usize).min(values.len() - 1);
+            values[i].clone()
+        }
+        Distribution::Grid { low, high, steps } => {
+            let k = index % *steps as u64;
+            let x = if *steps > 1 {
+                low + (high - low) * k as f64 / (*steps - 1) as f64
+            } else {
+                *low
+            };
+            toml::Value::Float(x)
+        }
+    }
+}
+
+fn as_f64(v: &toml::Value) -> Option<f64> {
+    match v {
+        toml::Value::Float(x) => Some(*x),
+        toml::Value::Integer(i) => Some(*i as f64),
+        _ => None,
+    }
+}
+
+fn get<'a>(doc: &'a toml::Value, key: &str) -> Option<&'a toml::Value> {
+    key.split('.').try_fold(doc, |v, k| v.get(k))
+}
+
+/// Sets a dotted key, creating the tables on the way (an absent `[motors]` is created by its
+/// first key; the scenario's own checks then refuse what is incomplete or unknown).
+fn set(doc: &mut toml::Value, key: &str, v: toml::Value) -> Result<()> {
+    let mut parts: Vec<&str> = key.split('.').collect();
+    let Some(last) = parts.pop() else {
+        bail!("parameter key `{key}`: empty");
+    };
+    let mut cur = doc;
+    for p in parts {
+        let table = cur.as_table_mut().with_context(|| {
+            format!("parameter key `{key}`: `{p}` is inside a value, not a table")
+        })?;
+        cur = table
+            .entry(p.to_string())
+            .or_insert_with(|| toml::Value::Table(toml::map::Map::new()));
+    }
+    match cur.as_table_mut() {
+        Some(t) => {
+            t.insert(last.to_string(), v);
+            Ok(())
+        }
+        None => bail!("parameter key `{key}`: its parent is not a table"),
+    }
+}
