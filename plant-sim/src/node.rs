@@ -81,7 +81,8 @@ impl PlantNode {
         stale_command_ms: f64,
         action: StaleAction,
     ) -> Result<Self, NodeSetupError> {
-        let hover = [plant.params().hover_thrust() / 4.0; 4];
+        // The nominal hover: the plant-side fallback knows the design, not the true vehicle.
+        let hover = [plant.nominal().hover_thrust() / 4.0; 4];
         Ok(Self {
             policy: CommandPolicy::new((stale_command_ms * 1e6) as u64, action, hover),
             plant,

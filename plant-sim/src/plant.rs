@@ -13,6 +13,8 @@ use nalgebra::Vector4;
 #[derive(Debug, Clone)]
 pub struct Plant {
     params: Airframe,
+    /// The `[vehicle]` the controller is designed on (before `[truth]`).
+    nominal: Airframe,
     disturbances: DisturbanceSchedule,
     state: PlantState,
     t: f64,
@@ -48,6 +50,7 @@ impl Plant {
     ) -> Self {
         Self {
             params,
+            nominal: params,
             disturbances,
             state: initial,
             t: 0.0,
@@ -118,8 +121,14 @@ impl Plant {
         self.step_s
     }
 
+    /// The true parameters (`[truth]` applied, before a payload change).
     pub fn params(&self) -> &Airframe {
         &self.params
+    }
+
+    /// The nominal `[vehicle]`: what a plant-side fallback (the stale-command hover) may know.
+    pub fn nominal(&self) -> &Airframe {
+        &self.nominal
     }
 
     pub fn aero(&self, t: f64) -> Aero {

@@ -58,7 +58,10 @@ pub struct PlantSetup {
 /// the other processes').
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 pub struct PlantRealtime {
-    #[serde(default = "ProcessRealtime::plant")]
+    #[serde(
+        default = "ProcessRealtime::plant",
+        deserialize_with = "rt_runtime::realtime::plant_table"
+    )]
     pub plant: ProcessRealtime,
     #[serde(default)]
     pub stale_command: StaleCommand,

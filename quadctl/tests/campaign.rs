@@ -218,6 +218,13 @@ fn bad_specs_exit_2_naming_the_field() {
         ("[[parameters]]\nkey = \"truth.mass\"\ndist = \"uniform\"\nlow = 1\nhigh = 2\nstd = 1\n", vec![], "`std` is not a field"),
         ("[[parameters]]\nkey = \"motors.tau\"\ndist = \"fixed\"\nvalue = 0.01\n", vec![], "tau"),
         ("bogus = 1\n", vec![], "bogus"),
+        ("[[parameters]]\nkey = \"truth.mass\"\ndist = \"uniform\"\nlow = 1\nhigh = inf\n", vec![], "must be finite"),
+        (
+            "[[parameters]]\nkey = \"aero.turbulence.severity\"\ndist = \"choice\"\nvalues = [\"light\", \"extreme\"]\n",
+            vec![],
+            "(aero.turbulence.severity) at \"extreme\"",
+        ),
+        ("", vec!["--runs", "4", "--shard", "5/8"], "would be empty"),
     ];
     for (i, (extra, flags, needle)) in cases.iter().enumerate() {
         let p = d.path().join(format!("bad{i}.toml"));
@@ -235,19 +242,20 @@ fn bad_specs_exit_2_naming_the_field() {
         assert!(text(&o).contains(needle), "{needle}: {}", text(&o));
         assert!(!text(&o).contains("panicked"), "{}", text(&o));
     }
-    // An unknown controller.
-    let p = d.path().join("ctl.toml");
-    std::fs::write(&p, head.replace("[\"adrc\"]", "[\"pid\"]")).expect("spec");
-    let o = campaign(&[
-        "--spec",
-        p.to_str().expect("utf-8"),
-        "--out",
-        d.path().join("o").to_str().expect("utf-8"),
-    ]);
-    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
-    assert!(
-        text(&o).contains("`pid` is not a controller"),
-        "{}",
-        text(&o)
-    );
+    // An unknown controller, and one listed twice.
+    for (list, needle) in [
+        ("[\"pid\"]", "`pid` is not a controller"),
+        ("[\"adrc\", \"adrc\"]", "listed twice"),
+    ] {
+        let p = d.path().join("ctl.toml");
+        std::fs::write(&p, head.replace("[\"adrc\"]", list)).expect("spec");
+        let o = campaign(&[
+            "--spec",
+            p.to_str().expect("utf-8"),
+            "--out",
+            d.path().join("o").to_str().expect("utf-8"),
+        ]);
+        assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+        assert!(text(&o).contains(needle), "{needle}: {}", text(&o));
+    }
 }

@@ -19,7 +19,10 @@ pub struct ControllerRealtime {
     /// sample trips the stale reaction at the same moment in both modes.
     #[serde(default = "default_grace")]
     pub imu_grace_us: u64,
-    #[serde(default = "ProcessRealtime::controller")]
+    #[serde(
+        default = "ProcessRealtime::controller",
+        deserialize_with = "rt_runtime::realtime::controller_table"
+    )]
     pub controller: ProcessRealtime,
 }
 

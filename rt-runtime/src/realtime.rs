@@ -288,6 +288,62 @@ impl ProcessRealtime {
     }
 }
 
+/// A `[realtime.<process>]` table as written: the keys given; the rest come from that
+/// process's defaults ([`controller_table`], [`sensors_table`], [`plant_table`]), not from
+/// another process's.
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ProcessRealtimeKeys {
+    priority: Option<u8>,
+    cpu: Option<CpuPin>,
+    lock_memory: Option<bool>,
+    require_rt: Option<bool>,
+    cpu_dma_latency_us: Option<i64>,
+    deadline_fraction: Option<f64>,
+    escalate_after: Option<u32>,
+    escalation: Option<EscalationAction>,
+    phase_us: Option<u64>,
+    inject_overrun_every: Option<u64>,
+    overrun_windows: Option<Vec<OverrunWindow>>,
+}
+
+impl ProcessRealtimeKeys {
+    fn over(self, base: ProcessRealtime) -> ProcessRealtime {
+        ProcessRealtime {
+            priority: self.priority.unwrap_or(base.priority),
+            cpu: self.cpu.unwrap_or(base.cpu),
+            lock_memory: self.lock_memory.unwrap_or(base.lock_memory),
+            require_rt: self.require_rt.unwrap_or(base.require_rt),
+            cpu_dma_latency_us: self.cpu_dma_latency_us.unwrap_or(base.cpu_dma_latency_us),
+            deadline_fraction: self.deadline_fraction.unwrap_or(base.deadline_fraction),
+            escalate_after: self.escalate_after.unwrap_or(base.escalate_after),
+            escalation: self.escalation.unwrap_or(base.escalation),
+            phase_us: self.phase_us.unwrap_or(base.phase_us),
+            inject_overrun_every: self
+                .inject_overrun_every
+                .unwrap_or(base.inject_overrun_every),
+            overrun_windows: self.overrun_windows.unwrap_or(base.overrun_windows),
+        }
+    }
+}
+
+/// `#[serde(deserialize_with)]` for a `[realtime.controller]` table.
+pub fn controller_table<'de, D: serde::Deserializer<'de>>(
+    d: D,
+) -> Result<ProcessRealtime, D::Error> {
+    ProcessRealtimeKeys::deserialize(d).map(|k| k.over(ProcessRealtime::controller()))
+}
+
+/// `#[serde(deserialize_with)]` for a `[realtime.sensors]` table.
+pub fn sensors_table<'de, D: serde::Deserializer<'de>>(d: D) -> Result<ProcessRealtime, D::Error> {
+    ProcessRealtimeKeys::deserialize(d).map(|k| k.over(ProcessRealtime::sensors()))
+}
+
+/// `#[serde(deserialize_with)]` for a `[realtime.plant]` table.
+pub fn plant_table<'de, D: serde::Deserializer<'de>>(d: D) -> Result<ProcessRealtime, D::Error> {
+    ProcessRealtimeKeys::deserialize(d).map(|k| k.over(ProcessRealtime::plant()))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -328,6 +384,27 @@ mod tests {
         assert_eq!(t.p.cpu, CpuPin::Cpu(1));
         assert!(toml::from_str::<T>("[p]\nprio = 1\n").is_err());
         assert!(toml::from_str::<T>("[p]\ncpu = \"first\"\n").is_err());
+    }
+
+    #[test]
+    fn a_partial_table_keeps_its_own_process_defaults() {
+        #[derive(Deserialize)]
+        struct T {
+            #[serde(deserialize_with = "plant_table")]
+            plant: ProcessRealtime,
+            #[serde(deserialize_with = "sensors_table")]
+            sensors: ProcessRealtime,
+        }
+        let t: T = toml::from_str("[plant]\ncpu = 0\n[sensors]\npriority = 60\n").expect("parses");
+        assert_eq!(
+            t.plant,
+            ProcessRealtime {
+                cpu: CpuPin::Cpu(0),
+                ..ProcessRealtime::plant()
+            }
+        );
+        assert_eq!((t.sensors.priority, t.sensors.phase_us), (60, 300));
+        assert!(toml::from_str::<T>("[plant]\nprio = 1\n[sensors]\n").is_err());
     }
 
     #[test]

@@ -245,7 +245,12 @@ impl<'a> Process<'a> {
         rt: &ProcessRealtime,
         stop: &'a StopFlag,
     ) -> Result<Self, i32> {
-        rt.validate("realtime", crate::config::online_cpus())
+        let section = match kind {
+            ProcessKind::Controller => "realtime.controller",
+            ProcessKind::Sensors => "realtime.sensors",
+            _ => "realtime.plant",
+        };
+        rt.validate(section, crate::config::online_cpus())
             .map_err(fail(name, exit::CONFIG))?;
         let env = child.run_env().map_err(fail(name, exit::CONFIG))?;
         let node = env

@@ -245,6 +245,20 @@ impl Scenario {
         self.validate_sensors()?;
         self.estimator.validate()?;
         self.realtime.validate(usize::MAX)?;
+        let step_us = self.plant.step_s * 1e6;
+        for (name, p) in [
+            ("controller", &self.realtime.controller),
+            ("sensors", &self.realtime.sensors),
+        ] {
+            if p.phase_us as f64 >= step_us {
+                return Err(ConfigError::new(
+                    format!("realtime.{name}.phase_us"),
+                    p.phase_us,
+                    "not within one plant step (the samples of the next step do not exist yet; lockstep models the phase inside the step)",
+                    format!("0 <= phase_us < {step_us} (plant.step_s)"),
+                ));
+            }
+        }
         self.validate_realism()?;
         Ok(design)
     }

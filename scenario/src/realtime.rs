@@ -31,8 +31,11 @@ pub struct RealtimeSection {
     /// soak sets its own default), always set in the effective scenario.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub stale_command: Option<StaleCommand>,
+    #[serde(deserialize_with = "rt_runtime::realtime::controller_table")]
     pub controller: ProcessRealtime,
+    #[serde(deserialize_with = "rt_runtime::realtime::sensors_table")]
     pub sensors: ProcessRealtime,
+    #[serde(deserialize_with = "rt_runtime::realtime::plant_table")]
     pub plant: ProcessRealtime,
 }
 
@@ -185,6 +188,24 @@ mod tests {
             (TriggerMode::Time, &r.sensors)
         );
         assert_eq!((r.sensors.priority, r.plant.priority), (55, 50));
+    }
+
+    #[test]
+    fn a_phase_beyond_one_plant_step_is_refused_and_a_partial_table_keeps_its_defaults() {
+        let mut s = crate::Scenario::paper();
+        s.realtime.controller.phase_us = 1000;
+        let e = s.validate().expect_err("refused");
+        assert_eq!(e.field, "realtime.controller.phase_us");
+        let text = format!("{}\n[realtime.plant]\ncpu = 0\n", crate::PAPER_TOML);
+        let s = crate::Scenario::from_toml_str(&text, "test").expect("a one-key plant table");
+        assert_eq!(
+            s.realtime.plant,
+            ProcessRealtime {
+                cpu: CpuPin::Cpu(0),
+                ..ProcessRealtime::plant()
+            }
+        );
+        assert_eq!(s.realtime.sensors, ProcessRealtime::sensors());
     }
 
     #[test]

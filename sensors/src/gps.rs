@@ -76,6 +76,28 @@ impl GpsConfig {
         }
     }
 
+    /// RTK-fixed dual-band receiver (u-blox ZED-F9P class, data sheet: 0.01 m + 1 ppm
+    /// horizontal CEP, velocity 0.05 m/s): 1 cm white + 1 cm Gauss–Markov horizontal, 1.5 +
+    /// 1.5 cm vertical, τ 200 s, 0.03 m/s velocity, 10 Hz, 50 ms latency, ±20 ms jitter, 0.5 %
+    /// dropouts.
+    pub fn rtk() -> Self {
+        Self {
+            period_s: 0.1,
+            jitter_s: 0.02,
+            latency_s: 0.05,
+            position_std_h: 0.01,
+            position_std_v: 0.015,
+            gauss_markov_std_h: 0.01,
+            gauss_markov_std_v: 0.015,
+            gauss_markov_tau_s: 200.0,
+            velocity_std: 0.03,
+            position_lsb: 1e-3,
+            velocity_lsb: 1e-3,
+            dropout_probability: 0.005,
+            outages: Vec::new(),
+        }
+    }
+
     /// The receiver's total 1σ errors as a data sheet states them (white and slow parts
     /// together), floored at 1 cm and 1 cm/s: what an estimator should assume.
     pub fn noise_sheet(&self) -> control_core::estimator::config::GpsNoise {

@@ -1,5 +1,6 @@
 //! Sensor profiles of a scenario: `truth` (sampled true state, no emulated sensors), `paper`
-//! (the paper's ideal-ish HIL sensors) and `realistic` (M8-class GPS), each a full IMU + GPS
+//! (the paper's ideal-ish HIL sensors), `realistic` (M8-class GPS) and `rtk` (RTK-fixed
+//! F9P-class GPS), each a full IMU + GPS
 //! configuration that individual fields can override.
 
 use crate::gps::GpsConfig;
@@ -14,6 +15,8 @@ pub enum SensorProfile {
     Truth,
     Paper,
     Realistic,
+    /// RTK-fixed dual-band receiver (u-blox F9P class): centimetre position.
+    Rtk,
 }
 
 impl SensorProfile {
@@ -22,6 +25,7 @@ impl SensorProfile {
             SensorProfile::Truth => "truth",
             SensorProfile::Paper => "paper",
             SensorProfile::Realistic => "realistic",
+            SensorProfile::Rtk => "rtk",
         }
     }
 
@@ -30,6 +34,7 @@ impl SensorProfile {
             "truth" => Some(Self::Truth),
             "paper" => Some(Self::Paper),
             "realistic" => Some(Self::Realistic),
+            "rtk" => Some(Self::Rtk),
             _ => None,
         }
     }
@@ -41,6 +46,7 @@ impl SensorProfile {
     pub fn gps(self) -> GpsConfig {
         match self {
             SensorProfile::Realistic => GpsConfig::realistic(),
+            SensorProfile::Rtk => GpsConfig::rtk(),
             _ => GpsConfig::paper(),
         }
     }

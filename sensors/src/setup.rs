@@ -48,7 +48,10 @@ pub struct SensorsRealtime {
     /// boundary); `time`: on the plant step boundary plus `phase_us`.
     #[serde(default)]
     pub trigger: TriggerMode,
-    #[serde(default = "ProcessRealtime::sensors")]
+    #[serde(
+        default = "ProcessRealtime::sensors",
+        deserialize_with = "rt_runtime::realtime::sensors_table"
+    )]
     pub sensors: ProcessRealtime,
 }
 

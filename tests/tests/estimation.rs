@@ -141,6 +141,18 @@ fn closed_loop_on_paper_sensors_meets_the_issue_bounds() {
 }
 
 #[test]
+fn rtk_profile_estimates_and_tracks_at_centimetre_level() {
+    // 1 cm + 1 cm Gauss–Markov horizontal, 1.5 + 1.5 cm vertical: ≈ 2 cm per axis.
+    let s = on(SensorProfile::Rtk);
+    let r = run(&s, ControllerKind::Adrc);
+    let e = EstimationStats::from_record(&r);
+    eprintln!("rtk profile estimation: {e:?}");
+    assert!(e.position_rmse < 0.05, "{e:?}");
+    let c = ControllerSummary::from_record(&r);
+    assert!(c.z.rms_error < 0.05, "z tracking RMS {}", c.z.rms_error);
+}
+
+#[test]
 fn realistic_profile_does_not_diverge_or_saturate() {
     let s = on(SensorProfile::Realistic);
     for k in [ControllerKind::Adrc, ControllerKind::Fl] {

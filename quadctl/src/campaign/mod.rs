@@ -6,6 +6,8 @@
 //! shards (`--shard K/N`: the indices `i ≡ K−1 mod N`) merged by [`merge`] are the same bytes
 //! as one run of all of them.
 
+#[cfg(feature = "plots")]
+pub mod plots;
 pub mod report;
 pub mod spec;
 
@@ -93,7 +95,11 @@ impl Campaign {
             .map(|c| c.rms_error * c.rms_error)
             .sum::<f64>()
             .sqrt();
-        let lost = s.diverged;
+        // A state gone non-finite is a lost run; its errors read as infinite (never NaN, which
+        // has no order and no JSON).
+        let finite_or_inf = |x: f64| if x.is_nan() { f64::INFINITY } else { x };
+        let (max_error_m, rms_error_m) = (finite_or_inf(max_error_m), finite_or_inf(rms_error_m));
+        let lost = s.diverged || !(max_error_m.is_finite() && rms_error_m.is_finite());
         let success = !lost
             && s.ground_contacts == 0
             && max_error_m.is_finite()
@@ -132,7 +138,8 @@ impl Campaign {
             .context("starting the worker threads")?;
         let indices: Vec<u64> = shard.indices(runs).collect();
         let done = AtomicU64::new(0);
-        let per_run: Vec<Result<Vec<Row>>> = pool.install(|| {
+        // The first failing run stops the campaign (rayon short-circuits the rest).
+        let per_run: Vec<Vec<Row>> = pool.install(|| {
             indices
                 .par_iter()
                 .map(|&i| {
@@ -140,12 +147,8 @@ impl Campaign {
                     progress(done.fetch_add(1, Ordering::Relaxed) + 1);
                     r
                 })
-                .collect()
-        });
-        let mut rows = Vec::with_capacity(indices.len() * self.kinds.len());
-        for r in per_run {
-            rows.extend(r?);
-        }
-        Ok(rows)
+                .collect::<Result<_>>()
+        })?;
+        Ok(per_run.into_iter().flatten().collect())
     }
 }

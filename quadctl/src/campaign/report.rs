@@ -103,30 +103,31 @@ pub fn runs_csv(spec: &Spec, rows: &[Row]) -> Result<Vec<u8>> {
     w.into_inner().context("writing runs.csv")
 }
 
-/// p50 / p95 / p99 / max (nearest rank).
+/// p50 / p95 / p99 / max (nearest rank) of the finite values; None when there are none.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Percentiles {
-    pub p50: f64,
-    pub p95: f64,
-    pub p99: f64,
-    pub max: f64,
+    pub p50: Option<f64>,
+    pub p95: Option<f64>,
+    pub p99: Option<f64>,
+    pub max: Option<f64>,
+    /// Values left out as infinite (lost runs whose state went non-finite).
+    pub infinite: u64,
 }
 
 impl Percentiles {
-    fn of(mut v: Vec<f64>) -> Self {
+    fn of(v: Vec<f64>) -> Self {
+        let infinite = v.iter().filter(|x| !x.is_finite()).count() as u64;
+        let mut v: Vec<f64> = v.into_iter().filter(|x| x.is_finite()).collect();
         v.sort_by(f64::total_cmp);
         let at = |q: f64| {
-            if v.is_empty() {
-                f64::NAN
-            } else {
-                v[((q * v.len() as f64).ceil() as usize).clamp(1, v.len()) - 1]
-            }
+            (!v.is_empty()).then(|| v[((q * v.len() as f64).ceil() as usize).clamp(1, v.len()) - 1])
         };
         Self {
             p50: at(0.50),
             p95: at(0.95),
             p99: at(0.99),
             max: at(1.0),
+            infinite,
         }
     }
 }
@@ -150,7 +151,8 @@ pub struct ControllerStats {
 pub struct WorstRun {
     pub index: u64,
     pub parameters: BTreeMap<String, String>,
-    pub max_error_m: f64,
+    /// None: infinite (the state went non-finite).
+    pub max_error_m: Option<f64>,
     pub lost_at_s: Option<f64>,
 }
 
@@ -171,7 +173,14 @@ pub fn stats(c: &Campaign, rows: &[Row]) -> BTreeMap<String, ControllerStats> {
         let mine: Vec<&Row> = rows.iter().filter(|r| r.controller == k.name()).collect();
         let n = mine.len() as u64;
         let successes = mine.iter().filter(|r| r.success).count() as u64;
-        let mean = |f: fn(&Row) -> f64| mine.iter().map(|r| f(r)).sum::<f64>() / n.max(1) as f64;
+        let mean = |f: fn(&Row) -> f64| {
+            let v: Vec<f64> = mine
+                .iter()
+                .map(|r| f(r))
+                .filter(|x| x.is_finite())
+                .collect();
+            v.iter().sum::<f64>() / v.len().max(1) as f64
+        };
         let mut worst = mine.clone();
         worst.sort_by(|a, b| {
             b.lost
@@ -202,7 +211,7 @@ pub fn stats(c: &Campaign, rows: &[Row]) -> BTreeMap<String, ControllerStats> {
                             .map(|p| p.key.clone())
                             .zip(r.values.iter().cloned())
                             .collect(),
-                        max_error_m: r.max_error_m,
+                        max_error_m: r.max_error_m.is_finite().then_some(r.max_error_m),
                         lost_at_s: r.lost_at_s,
                     })
                     .collect(),
@@ -223,7 +232,21 @@ pub fn markdown(r: &CampaignReport) -> String {
         r.spec.seed
     );
     s += "| controller | runs | success | lost | max error p50 / p95 / p99 / max (m) | RMS error p50 / p95 / p99 / max (m) | saturated | force std (N) |\n|---|---:|---:|---:|---|---|---:|---:|\n";
-    let p = |x: &Percentiles| format!("{:.3} / {:.3} / {:.3} / {:.3}", x.p50, x.p95, x.p99, x.max);
+    let f = |x: Option<f64>| x.map_or("—".into(), |v| format!("{v:.3}"));
+    let p = |x: &Percentiles| {
+        let inf = if x.infinite > 0 {
+            format!(" (+{} ∞)", x.infinite)
+        } else {
+            String::new()
+        };
+        format!(
+            "{} / {} / {} / {}{inf}",
+            f(x.p50),
+            f(x.p95),
+            f(x.p99),
+            f(x.max)
+        )
+    };
     for (name, c) in &r.controllers {
         let _ = writeln!(
             s,
@@ -251,9 +274,9 @@ pub fn markdown(r: &CampaignReport) -> String {
                 .collect();
             let _ = writeln!(
                 s,
-                "| {} | {:.3} | {} | {} |",
+                "| {} | {} | {} | {} |",
                 w.index,
-                w.max_error_m,
+                w.max_error_m.map_or("∞".into(), |v| format!("{v:.3}")),
                 w.lost_at_s.map_or("—".into(), |t| format!("{t:.2}")),
                 params.join(", ")
             );

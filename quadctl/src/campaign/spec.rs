@@ -271,37 +271,59 @@ impl Spec {
         if !(m.is_finite() && m > 0.0) {
             bail!("success.max_error_m = {m}: out of range (allowed: > 0)");
         }
+        let mut seen = std::collections::BTreeSet::new();
+        for c in &self.controllers {
+            if !seen.insert(c) {
+                bail!("controllers: `{c}` is listed twice");
+            }
+        }
+        let mut keys = std::collections::BTreeSet::new();
         for (i, p) in self.parameters.iter().enumerate() {
             let f = |k: &str| format!("parameters[{i}].{k}");
+            if !keys.insert(&p.key) {
+                bail!("{} = {}: drawn twice", f("key"), p.key);
+            }
+            let finite = |name: &str, v: f64| {
+                if v.is_finite() {
+                    Ok(())
+                } else {
+                    Err(anyhow::anyhow!("{} = {v}: must be finite", f(name)))
+                }
+            };
             match &p.dist {
-                Distribution::Uniform { low, high } if !(low.is_finite() && high > low) => {
-                    bail!(
-                        "{} = {high}: must exceed low = {low} (both finite)",
-                        f("high")
-                    )
+                Distribution::Uniform { low, high } => {
+                    finite("low", *low)?;
+                    finite("high", *high)?;
+                    if high <= low {
+                        bail!("{} = {high}: must exceed low = {low}", f("high"));
+                    }
                 }
-                Distribution::Normal { std, mean } if !(mean.is_finite() && *std >= 0.0) => {
-                    bail!(
-                        "{} = {std}: out of range (allowed: std >= 0, mean finite)",
-                        f("std")
-                    )
+                Distribution::Normal { mean, std } => {
+                    finite("mean", *mean)?;
+                    finite("std", *std)?;
+                    if *std < 0.0 {
+                        bail!("{} = {std}: out of range (allowed: std >= 0)", f("std"));
+                    }
                 }
-                Distribution::LogUniform { low, high } if !(*low > 0.0 && high > low) => {
-                    bail!(
-                        "{} = {low}, high = {high}: out of range (allowed: 0 < low < high)",
-                        f("low")
-                    )
+                Distribution::LogUniform { low, high } => {
+                    finite("low", *low)?;
+                    finite("high", *high)?;
+                    if !(*low > 0.0 && high > low) {
+                        bail!(
+                            "{} = {low}, high = {high}: out of range (allowed: 0 < low < high)",
+                            f("low")
+                        );
+                    }
                 }
                 Distribution::Choice { values } if values.is_empty() => {
                     bail!("{} = []: at least one value", f("values"))
                 }
-                Distribution::Grid { low, high, steps }
-                    if !(low.is_finite() && high.is_finite() && *steps >= 1) =>
-                {
-                    bail!(
-                        "{} = {steps}: out of range (allowed: >= 1, low and high finite)",
-                        f("steps")
-                    )
+                Distribution::Grid { low, high, steps } => {
+                    finite("low", *low)?;
+                    finite("high", *high)?;
+                    if *steps == 0 {
+                        bail!("{} = 0: out of range (allowed: >= 1)", f("steps"));
+                    }
                 }
                 _ => {}
             }
@@ -333,9 +355,35 @@ impl Campaign {
             .filter_map(|c| ControllerKind::parse(c))
             .collect();
         let c = Self { spec, base, kinds };
-        // Every key must land: the first run's scenario is built and validated here.
-        c.scenario(&c.draw(0)).context("campaign spec")?;
+        c.check_support().context("campaign spec")?;
         Ok(c)
+    }
+
+    /// Every key must land and the edges of every distribution must give a valid scenario:
+    /// run 0's draw, and each parameter in turn at its bounds (each choice value, both ends of
+    /// a uniform, log-uniform or grid, the mean of a normal).
+    fn check_support(&self) -> Result<()> {
+        let d0 = self.draw(0);
+        self.scenario(&d0)?;
+        for (i, p) in self.spec.parameters.iter().enumerate() {
+            let edges: Vec<toml::Value> = match &p.dist {
+                Distribution::Fixed { .. } => Vec::new(),
+                Distribution::Choice { values } => values.clone(),
+                Distribution::Uniform { low, high }
+                | Distribution::LogUniform { low, high }
+                | Distribution::Grid { low, high, .. } => {
+                    vec![toml::Value::Float(*low), toml::Value::Float(*high)]
+                }
+                Distribution::Normal { mean, .. } => vec![toml::Value::Float(*mean)],
+            };
+            for v in edges {
+                let mut d = d0.clone();
+                d.values[i] = v.clone();
+                self.scenario(&d)
+                    .with_context(|| format!("parameters[{i}] ({}) at {}", p.key, v))?;
+            }
+        }
+        Ok(())
     }
 
     /// The draw of run `index`.
@@ -358,7 +406,8 @@ impl Campaign {
 
     /// The scenario of a draw: the base with the run's seed and every parameter set, validated.
     pub fn scenario(&self, d: &Draw) -> Result<Scenario> {
-        let mut doc = toml::Value::try_from(&self.base).context("serializing the base scenario")?;
+        let base = toml::Value::try_from(&self.base).context("serializing the base scenario")?;
+        let mut doc = base.clone();
         set(
             &mut doc,
             "seed",
@@ -367,7 +416,8 @@ impl Campaign {
         for (p, v) in self.spec.parameters.iter().zip(&d.values) {
             let v = match &p.relative_to {
                 Some(r) => {
-                    let base = get(&doc, r).and_then(as_f64).with_context(|| {
+                    // Relative to the base scenario, whatever the parameters before this one set.
+                    let base = get(&base, r).and_then(as_f64).with_context(|| {
                         format!("relative_to = {r}: not a number in the base scenario")
                     })?;
                     let x = as_f64(v)

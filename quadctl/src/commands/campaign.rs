@@ -22,8 +22,9 @@ pub struct CampaignArgs {
     /// Number of runs; default: the spec's `runs`.
     #[arg(long)]
     pub runs: Option<u64>,
-    #[arg(long, default_value = "runs/campaign")]
-    pub out: PathBuf,
+    /// Output directory [default: runs/campaign; with --rerun: DIR/rerun-INDEX].
+    #[arg(long)]
+    pub out: Option<PathBuf>,
     /// Worker threads (0 = one per core).
     #[arg(long, default_value_t = 0)]
     pub threads: usize,
@@ -37,7 +38,7 @@ pub struct CampaignArgs {
     /// The run to redo (`--rerun`).
     #[arg(long)]
     pub index: Option<u64>,
-    /// `--rerun`: skip the PNG plots.
+    /// Skip the PNG plots.
     #[arg(long)]
     pub no_plots: bool,
 }
@@ -51,13 +52,25 @@ pub enum CampaignCommand {
         dirs: Vec<PathBuf>,
         #[arg(long, default_value = "runs/campaign")]
         out: PathBuf,
+        /// Skip the PNG plots.
+        #[arg(long)]
+        no_plots: bool,
     },
 }
 
 pub fn run(a: CampaignArgs) -> Result<()> {
-    if let Some(CampaignCommand::Merge { dirs, out }) = &a.command {
+    if let Some(CampaignCommand::Merge {
+        dirs,
+        out,
+        no_plots,
+    }) = &a.command
+    {
         let dirs: Vec<&std::path::Path> = dirs.iter().map(|d| d.as_path()).collect();
         let r = report::merge(&dirs, out)?;
+        if !no_plots {
+            let (_, rows) = report::read(out)?;
+            plots(out, &r.spec, &rows)?;
+        }
         super::say(&report::markdown(&r));
         super::say(&format!("wrote {}\n", out.display()));
         return Ok(());
@@ -70,7 +83,11 @@ pub fn run(a: CampaignArgs) -> Result<()> {
             bail!("--index = {index}: out of range (allowed: 0..{})", r.runs);
         }
         let scenario = c.scenario(&c.draw(index))?;
-        return super::sim::fly_and_write(&scenario, &c.kinds, &a.out, a.no_plots);
+        let out = a
+            .out
+            .clone()
+            .unwrap_or_else(|| dir.join(format!("rerun-{index}")));
+        return super::sim::fly_and_write(&scenario, &c.kinds, &out, a.no_plots);
     }
     let Some(spec) = &a.spec else {
         bail!("--spec: required (or --rerun DIR --index I, or `campaign merge DIR...`)");
@@ -80,8 +97,19 @@ pub fn run(a: CampaignArgs) -> Result<()> {
     if runs == 0 {
         bail!("--runs = 0: out of range (allowed: >= 1)");
     }
-    quadctl::report::prepare_out_dir(&a.out)?;
     let shard = a.shard.unwrap_or(Shard::ALL);
+    if shard.k > runs {
+        bail!(
+            "--shard {}/{}: only {runs} runs, so this shard would be empty (allowed: K <= runs)",
+            shard.k,
+            shard.n
+        );
+    }
+    let out = a
+        .out
+        .clone()
+        .unwrap_or_else(|| PathBuf::from("runs/campaign"));
+    quadctl::report::prepare_out_dir(&out)?;
     let todo = shard.indices(runs).count() as u64;
     let bar = std::io::IsTerminal::is_terminal(&std::io::stderr()).then(|| {
         let pb = indicatif::ProgressBar::new(todo);
@@ -103,13 +131,36 @@ pub fn run(a: CampaignArgs) -> Result<()> {
         b.finish_and_clear();
     }
     let wall = started.elapsed().as_secs_f64();
-    let r = report::write(&a.out, &c, runs, a.shard, &rows)?;
+    let r = report::write(&out, &c, runs, a.shard, &rows)?;
+    if !a.no_plots {
+        plots(&out, &c.spec, &rows)?;
+    }
     super::say(&report::markdown(&r));
     super::say(&format!(
         "{todo} runs × {} controllers in {wall:.1} s ({:.1} runs/s); wrote {}\n",
         c.kinds.len(),
         todo as f64 / wall.max(1e-9),
-        a.out.display()
+        out.display()
     ));
+    Ok(())
+}
+
+#[cfg(feature = "plots")]
+fn plots(
+    out: &std::path::Path,
+    spec: &quadctl::campaign::spec::Spec,
+    rows: &[quadctl::campaign::Row],
+) -> Result<()> {
+    quadctl::campaign::plots::write_all(out, spec, rows)?;
+    Ok(())
+}
+
+#[cfg(not(feature = "plots"))]
+fn plots(
+    _: &std::path::Path,
+    _: &quadctl::campaign::spec::Spec,
+    _: &[quadctl::campaign::Row],
+) -> Result<()> {
+    eprintln!("quadctl was built without the `plots` feature: no PNG plots written");
     Ok(())
 }
