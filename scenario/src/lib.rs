@@ -420,6 +420,37 @@ pub fn true_kinematics(plant: &Plant) -> sensors::TrueKinematics {
 mod tests {
     use super::*;
 
+    /// The plant process builds its plant from its own view of the file: with every realism
+    /// section present it must fly exactly the plant lockstep flies.
+    #[test]
+    fn the_plant_process_flies_the_same_real_vehicle_as_lockstep() {
+        let text = format!(
+            "{PAPER_TOML}\n[motors]\ntau_up_s = 0.0125\ntau_down_s = 0.025\nefficiency = [1, 1, 1, 0.9]\n\
+             [truth]\nmass = 0.7\nthrust_coefficient_scale = 0.95\npayload = {{ t_s = 0.2, mass_kg = 0.05 }}\n\
+             [aero]\ndrag = [0.1, 0.1, 0.1]\nwind_mps = [2, 1, 0]\nturbulence = {{ severity = \"moderate\" }}\n"
+        );
+        let s = Scenario::from_toml_str(&text, "test").expect("valid");
+        let mut lockstep = s.plant();
+        let mut process =
+            plant_sim::PlantSetup::from_toml_str(&toml::to_string(&s).expect("writes"))
+                .expect("the plant's view")
+                .plant();
+        let f = [1.8, 1.5, 1.8, 1.5];
+        for _ in 0..500 {
+            lockstep.step(&f);
+            process.step(&f);
+        }
+        assert_eq!(lockstep.state(), process.state());
+        assert_eq!(lockstep.rotor_states(), process.rotor_states());
+        assert!(lockstep.rotor_states().is_some());
+        // … and the realism acts: not the paper's plant.
+        let mut paper = Scenario::paper().plant();
+        for _ in 0..500 {
+            paper.step(&f);
+        }
+        assert_ne!(paper.state(), lockstep.state());
+    }
+
     #[test]
     fn embedded_paper_scenario_loads() {
         let s = Scenario::paper();
