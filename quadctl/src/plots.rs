@@ -290,10 +290,20 @@ fn write_figure(
     time: &Range<f64>,
     panels: &[Panel],
 ) -> Result<PathBuf> {
+    write_png(dir, name, |tmp| render(tmp, caption, time, panels))
+}
+
+/// Draws a PNG with `draw` into a temporary file beside `dir/name` and renames it into place
+/// (a reader never sees half a figure; a failed drawing leaves nothing behind).
+pub(crate) fn write_png(
+    dir: &Path,
+    name: &str,
+    draw: impl FnOnce(&Path) -> Result<()>,
+) -> Result<PathBuf> {
     let path = dir.join(name);
     // The bitmap backend picks the format from the extension: keep `.png` last.
     let tmp = dir.join(format!(".tmp-{name}"));
-    if let Err(e) = render(&tmp, caption, time, panels) {
+    if let Err(e) = draw(&tmp) {
         let _ = std::fs::remove_file(&tmp);
         return Err(e.context(format!("cannot draw {}", path.display())));
     }

@@ -5,7 +5,8 @@
 
 use super::spec::{Distribution, Spec};
 use super::Row;
-use anyhow::{Context, Result};
+use crate::plots::write_png;
+use anyhow::Result;
 use plotters::prelude::*;
 use std::path::{Path, PathBuf};
 
@@ -43,16 +44,9 @@ pub fn write_all(out: &Path, spec: &Spec, rows: &[Row]) -> Result<Vec<PathBuf>> 
     Ok(files)
 }
 
-fn finish(path: PathBuf, tmp: &Path) -> Result<PathBuf> {
-    std::fs::rename(tmp, &path).with_context(|| format!("writing {}", path.display()))?;
-    Ok(path)
-}
-
 fn cdf(out: &Path, spec: &Spec, rows: &[Row]) -> Result<PathBuf> {
-    let path = out.join("campaign_cdf_max_error.png");
-    let tmp = out.join(".campaign_cdf_max_error.png.tmp.png");
-    {
-        let root = BitMapBackend::new(&tmp, (900, 600)).into_drawing_area();
+    write_png(out, "campaign_cdf_max_error.png", |tmp| {
+        let root = BitMapBackend::new(tmp, (900, 600)).into_drawing_area();
         root.fill(&WHITE)?;
         let hi = rows
             .iter()
@@ -107,8 +101,8 @@ fn cdf(out: &Path, spec: &Spec, rows: &[Row]) -> Result<PathBuf> {
             .border_style(BLACK)
             .draw()?;
         root.present()?;
-    }
-    finish(path, &tmp)
+        Ok(())
+    })
 }
 
 fn scatter(
@@ -119,10 +113,8 @@ fn scatter(
     slug: &str,
     x: &[f64],
 ) -> Result<PathBuf> {
-    let path = out.join(format!("campaign_max_error_vs_{slug}.png"));
-    let tmp = out.join(format!(".campaign_max_error_vs_{slug}.tmp.png"));
-    {
-        let root = BitMapBackend::new(&tmp, (900, 600)).into_drawing_area();
+    write_png(out, &format!("campaign_max_error_vs_{slug}.png"), |tmp| {
+        let root = BitMapBackend::new(tmp, (900, 600)).into_drawing_area();
         root.fill(&WHITE)?;
         let (lo, hi) = x
             .iter()
@@ -168,8 +160,8 @@ fn scatter(
             .border_style(BLACK)
             .draw()?;
         root.present()?;
-    }
-    finish(path, &tmp)
+        Ok(())
+    })
 }
 
 fn success_rate(
@@ -181,8 +173,6 @@ fn success_rate(
     i: usize,
     numeric: Option<&[f64]>,
 ) -> Result<PathBuf> {
-    let path = out.join(format!("campaign_success_vs_{slug}.png"));
-    let tmp = out.join(format!(".campaign_success_vs_{slug}.tmp.png"));
     // Bins: BINS equal-width intervals of a numeric parameter, else one per drawn value.
     let (labels, bin_of): (Vec<String>, Box<dyn Fn(usize) -> usize>) = match numeric {
         Some(x) => {
@@ -213,8 +203,8 @@ fn success_rate(
             )
         }
     };
-    {
-        let root = BitMapBackend::new(&tmp, (900, 600)).into_drawing_area();
+    write_png(out, &format!("campaign_success_vs_{slug}.png"), |tmp| {
+        let root = BitMapBackend::new(tmp, (900, 600)).into_drawing_area();
         root.fill(&WHITE)?;
         let n = labels.len();
         let mut chart = ChartBuilder::on(&root)
@@ -260,6 +250,6 @@ fn success_rate(
             .border_style(BLACK)
             .draw()?;
         root.present()?;
-    }
-    finish(path, &tmp)
+        Ok(())
+    })
 }
