@@ -85,6 +85,8 @@ fn pass(
     let mut estimator = Estimator::new(
         &scenario.estimator,
         &gps_cfg.noise_sheet(),
+        // The estimator's cost on the IMU and GPS (the paper's sensors): no barometer.
+        None,
         params.g,
         &mag,
         &p0,

@@ -193,6 +193,30 @@ impl GpsSample {
 }
 impl_message!(GpsSample, Topic::Gps);
 
+/// Barometric altitude limit (m): beyond it the sample is garbage.
+pub const ALTITUDE_LIMIT_M: f64 = 1.0e5;
+
+/// One barometer sample (sensors → controller): pressure altitude, up, with the sensor's bias.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("quad::BaroSample")]
+pub struct BaroSample {
+    pub header: Header,
+    pub altitude_m: f64,
+}
+
+impl BaroSample {
+    fn check_payload(&self) -> Result<(), InvalidReason> {
+        check(
+            "altitude_m",
+            &[self.altitude_m],
+            ALTITUDE_LIMIT_M,
+            "|h| <= 1e5 m",
+        )
+    }
+}
+impl_message!(BaroSample, Topic::Baro);
+
 /// The sampled true state as the controller's measurement (sensors → controller), for the
 /// `truth` sensor profile: what the lockstep run hands the controller without emulated sensors.
 #[repr(C)]

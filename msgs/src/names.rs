@@ -19,10 +19,11 @@ pub enum Topic {
     Health,
     Control,
     Measured,
+    Baro,
 }
 
 impl Topic {
-    pub const ALL: [Topic; 8] = [
+    pub const ALL: [Topic; 9] = [
         Topic::Truth,
         Topic::Imu,
         Topic::Gps,
@@ -31,6 +32,7 @@ impl Topic {
         Topic::Health,
         Topic::Control,
         Topic::Measured,
+        Topic::Baro,
     ];
 
     pub fn suffix(self) -> &'static str {
@@ -43,6 +45,7 @@ impl Topic {
             Topic::Health => "health",
             Topic::Control => "control",
             Topic::Measured => "measured",
+            Topic::Baro => "baro",
         }
     }
 }
@@ -65,7 +68,7 @@ pub enum NameError {
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct ServiceNames {
     prefix: String,
-    names: [String; 8],
+    names: [String; 9],
 }
 
 impl ServiceNames {
@@ -129,6 +132,9 @@ impl ServiceNames {
     pub fn measured(&self) -> &str {
         self.get(Topic::Measured)
     }
+    pub fn baro(&self) -> &str {
+        self.get(Topic::Baro)
+    }
 }
 
 #[cfg(test)]
@@ -146,6 +152,7 @@ mod tests {
         assert_eq!(n.health(), "run_42-a/health");
         assert_eq!(n.control(), "run_42-a/control");
         assert_eq!(n.measured(), "run_42-a/measured");
+        assert_eq!(n.baro(), "run_42-a/baro");
         for t in Topic::ALL {
             assert!(n.get(t).ends_with(t.suffix()));
             assert!(iceoryx2::prelude::ServiceName::new(n.get(t)).is_ok());

@@ -54,6 +54,8 @@ impl Topic {
             },
             // 100 Hz and up.
             Topic::Imu | Topic::Motor | Topic::Measured => base,
+            // 50 Hz: 64 samples = 1.3 s of reader stall.
+            Topic::Baro => base,
             Topic::Gps => Qos {
                 subscriber_max_buffer_size: 16,
                 ..base

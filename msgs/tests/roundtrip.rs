@@ -49,6 +49,7 @@ fn every_message_round_trips_over_ipc() {
     roundtrip(&node, &n, health(7));
     roundtrip(&node, &n, control(7));
     roundtrip(&node, &n, measured(7));
+    roundtrip(&node, &n, baro(7));
 }
 
 #[test]
@@ -64,6 +65,7 @@ fn every_message_round_trips_over_local() {
     roundtrip(&node, &n, health(1));
     roundtrip(&node, &n, control(1));
     roundtrip(&node, &n, measured(1));
+    roundtrip(&node, &n, baro(1));
 }
 
 #[test]

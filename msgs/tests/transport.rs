@@ -59,6 +59,7 @@ fn rtipc_and_ipc_service_nodes_exchange_every_message_type() {
     deliver(&plain, &rt, &n, motor(1));
     deliver(&plain, &rt, &n, health(1));
     deliver(&plain, &rt, &n, measured(1));
+    deliver(&plain, &rt, &n, baro(1));
 }
 
 #[test]

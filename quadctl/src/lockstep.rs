@@ -17,7 +17,7 @@ use control_core::config::ConfigError;
 use control_core::controller::{wrap_angle, ControllerKind};
 use control_core::estimator::EstimatorHealth;
 use control_core::model::FlState;
-use msgs::{GpsSample, ImuSample, Inbox, MotorCommand, MotorMode, StateMeasurement};
+use msgs::{BaroSample, GpsSample, ImuSample, Inbox, MotorCommand, MotorMode, StateMeasurement};
 use nalgebra::Vector3;
 use plant_sim::dynamics;
 use plant_sim::Plant;
@@ -148,15 +148,18 @@ struct TaskDrive {
     imu_in: Inbox<ImuSample>,
     gps_in: Inbox<GpsSample>,
     meas_in: Inbox<StateMeasurement>,
+    baro_in: Inbox<BaroSample>,
     /// The plant's inbox for motor commands.
     motor_in: Inbox<MotorCommand>,
     imu_q: Vec<ImuSample>,
     gps_q: Vec<GpsSample>,
     meas_q: Vec<StateMeasurement>,
+    baro_q: Vec<BaroSample>,
     imu_buf: Vec<ImuSample>,
     gps_buf: Vec<GpsSample>,
     meas_buf: Vec<StateMeasurement>,
-    seq: [u64; 3],
+    baro_buf: Vec<BaroSample>,
+    seq: [u64; 4],
     last: Option<CycleOutput>,
     /// GPS fixes delivered since the last cycle: (time of validity, position), for the marks.
     fixes: Vec<(f64, [f64; 3])>,
@@ -246,14 +249,17 @@ impl Lockstep {
             imu_in: Inbox::new(SIM_RUN_ID),
             gps_in: Inbox::new(SIM_RUN_ID),
             meas_in: Inbox::new(SIM_RUN_ID),
+            baro_in: Inbox::new(SIM_RUN_ID),
             motor_in: Inbox::new(SIM_RUN_ID),
             imu_q: Vec::with_capacity(16),
             gps_q: Vec::with_capacity(16),
             meas_q: Vec::with_capacity(16),
+            baro_q: Vec::with_capacity(16),
             imu_buf: Vec::with_capacity(16),
             gps_buf: Vec::with_capacity(16),
             meas_buf: Vec::with_capacity(16),
-            seq: [0; 3],
+            baro_buf: Vec::with_capacity(16),
+            seq: [0; 4],
             last: None,
             fixes: Vec::with_capacity(16),
         });
@@ -362,6 +368,11 @@ impl Lockstep {
                         .push(wire::imu(SIM_RUN_ID, d.seq[0], stamp, stamp, &r));
                     d.seq[0] += 1;
                 }
+                SensorEvent::Baro(r) => {
+                    d.baro_q
+                        .push(wire::baro(SIM_RUN_ID, d.seq[3], stamp, stamp, &r));
+                    d.seq[3] += 1;
+                }
             });
             let mut produced = None;
             if j.is_multiple_of(self.ctrl_steps) {
@@ -404,9 +415,11 @@ impl Lockstep {
         d.imu_buf.clear();
         d.gps_buf.clear();
         d.meas_buf.clear();
+        d.baro_buf.clear();
         accept_all(&mut d.imu_q, &mut d.imu_in, scheduled, &mut d.imu_buf);
         accept_all(&mut d.gps_q, &mut d.gps_in, scheduled, &mut d.gps_buf);
         accept_all(&mut d.meas_q, &mut d.meas_in, scheduled, &mut d.meas_buf);
+        accept_all(&mut d.baro_q, &mut d.baro_in, scheduled, &mut d.baro_buf);
         let gps_used = d.task.counters.gps_used;
         let out = d.task.cycle(&CycleInput {
             index,
@@ -417,6 +430,7 @@ impl Lockstep {
             imu: &d.imu_buf,
             gps: &d.gps_buf,
             measured: &d.meas_buf,
+            baro: &d.baro_buf,
         });
         // Simulated time never misses a deadline.
         d.task.note_deadline(false);

@@ -43,16 +43,20 @@ fn assert_same_numbers(path: &str, want: &Value, got: &Value) {
 #[test]
 fn sim_flies_the_task_and_reproduces_the_recorded_paper_summaries() {
     let data = concat!(env!("CARGO_MANIFEST_DIR"), "/../tests/data");
-    for (profile, name) in [
-        (SensorProfile::Truth, "truth"),
-        (SensorProfile::Paper, "paper"),
-        (SensorProfile::Realistic, "realistic"),
+    // `realistic` with its barometer was recorded when the barometer landed; without it
+    // (`realistic-gps-only`) it is the GPS-only estimator recorded before, unchanged.
+    for (profile, barometer, name) in [
+        (SensorProfile::Truth, None, "truth"),
+        (SensorProfile::Paper, None, "paper"),
+        (SensorProfile::Realistic, None, "realistic"),
+        (SensorProfile::Realistic, Some(false), "realistic-gps-only"),
     ] {
         let path = format!("{data}/summary-paper-{name}.json");
         let text = std::fs::read_to_string(&path).expect("recorded summary");
         let want: Value = serde_json::from_str(&text).expect("recorded summary is JSON");
         let mut s = Scenario::paper();
         s.sensors.profile = profile;
+        s.sensors.barometer = barometer;
         for kind in [ControllerKind::Adrc, ControllerKind::Fl] {
             let r = run(&s, kind).expect("paper scenario runs");
             assert_eq!(r.diverged_at, None, "{name} {kind:?}");

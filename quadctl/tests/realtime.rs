@@ -308,6 +308,47 @@ fn realtime_run_tracks_like_lockstep_and_writes_every_report() {
 }
 
 #[test]
+fn a_realistic_real_time_run_fuses_the_barometer_over_its_topic() {
+    // The realistic profile's barometer: published by `sensors` on its own topic, drained and
+    // fused by `rt-controller` (counts, not timing: a host stall may cost samples).
+    let _g = serial();
+    let d = tempfile::tempdir().expect("tempdir");
+    let scen = scenario(d.path(), 8.0);
+    let mut a = base_args(d.path(), &scen, "rt");
+    a.extend(["--sensors".to_string(), "realistic".to_string()]);
+    let o = run(&a, &[]);
+    assert!(o.status.success(), "{}", text(&o));
+    let sensors = json(&d.path().join("rt/proc/sensors.0.report.json"));
+    let ctrl = json(&d.path().join("rt/proc/rt-controller.0.report.json"));
+    let find = |v: &serde_json::Value, key: &str| -> u64 {
+        fn walk(v: &serde_json::Value, key: &str) -> Option<u64> {
+            match v {
+                serde_json::Value::Object(m) => m
+                    .get(key)
+                    .and_then(serde_json::Value::as_u64)
+                    .or_else(|| m.values().find_map(|x| walk(x, key))),
+                _ => None,
+            }
+        }
+        walk(v, key).unwrap_or_else(|| panic!("{key} not in the report: {v}"))
+    };
+    let published = find(&sensors, "baro_published");
+    let used = find(&ctrl, "baro_used");
+    let refused = find(&ctrl, "baro_refused");
+    // 8 s at 50 Hz (the run's start-up margin adds a little).
+    assert!(published >= 380, "{published} barometer samples published");
+    assert!(
+        used + refused <= published,
+        "{used} + {refused} > {published}"
+    );
+    assert!(used * 10 >= published * 9, "{used} of {published} fused");
+    // The altitude is the barometer's: centimetres, not the M8's metres.
+    let rt = json(&d.path().join("rt/summary.json"));
+    let z = rt["adrc"]["z"]["rms_error"].as_f64().expect("z rms");
+    assert!(z < 0.5, "z tracking RMS {z} m\n{}", text(&o));
+}
+
+#[test]
 fn a_stalled_process_shows_as_counted_sequence_gaps() {
     let _g = serial();
     let d = tempfile::tempdir().expect("tempdir");

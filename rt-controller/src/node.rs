@@ -15,9 +15,9 @@ use msgs::iceoryx2::port::subscriber::Subscriber;
 use msgs::iceoryx2::prelude::FileDescriptorBased;
 use msgs::iceoryx2::service::Service;
 use msgs::{
-    drain_into, listener, open_event, open_service, publisher, subscriber, ControllerTelemetry,
-    Drained, GpsSample, ImuSample, Inbox, Message, MotorCommand, ServiceError, ServiceNames,
-    StateMeasurement, Topic,
+    drain_into, listener, open_event, open_service, publisher, subscriber, BaroSample,
+    ControllerTelemetry, Drained, GpsSample, ImuSample, Inbox, Message, MotorCommand, ServiceError,
+    ServiceNames, StateMeasurement, Topic,
 };
 use rt_runtime::process::TopicStats;
 use rt_runtime::{now_ns, sleep_until_ns, wait_for_arrival, Arrival, ArrivalSource, Wake};
@@ -26,6 +26,7 @@ use rt_runtime::{now_ns, sleep_until_ns, wait_for_arrival, Arrival, ArrivalSourc
 const IMU_CAP: usize = 64;
 const GPS_CAP: usize = 16;
 const MEAS_CAP: usize = 64;
+const BARO_CAP: usize = 64;
 /// A stamp older than this is refused outright (the failsafe reacts to the age long before).
 pub const MAX_INPUT_AGE_NS: u64 = 1_000_000_000;
 /// The poll step of a time-triggered cycle's wait for a late sample.
@@ -49,14 +50,17 @@ pub struct ControllerNode<S: Service> {
     meas_listener: Listener<S>,
     gps_sub: Subscriber<S, GpsSample, ()>,
     meas_sub: Subscriber<S, StateMeasurement, ()>,
+    baro_sub: Subscriber<S, BaroSample, ()>,
     motor_pub: Publisher<S, MotorCommand, ()>,
     telemetry_pub: Publisher<S, ControllerTelemetry, ()>,
     pub imu: Inbox<ImuSample>,
     pub gps: Inbox<GpsSample>,
     pub measured: Inbox<StateMeasurement>,
+    pub baro: Inbox<BaroSample>,
     imu_buf: Drained<ImuSample, IMU_CAP>,
     gps_buf: Drained<GpsSample, GPS_CAP>,
     meas_buf: Drained<StateMeasurement, MEAS_CAP>,
+    baro_buf: Drained<BaroSample, BARO_CAP>,
     /// How long a cycle waits for its sample after its scheduled start.
     pub grace_ns: u64,
     /// Sleeps spent waiting for a late sample.
@@ -87,6 +91,7 @@ where
         let imu_svc = open_service::<S, ImuSample>(node, names)?;
         let gps_svc = open_service::<S, GpsSample>(node, names)?;
         let meas_svc = open_service::<S, StateMeasurement>(node, names)?;
+        let baro_svc = open_service::<S, BaroSample>(node, names)?;
         let motor_svc = open_service::<S, MotorCommand>(node, names)?;
         let tel_svc = open_service::<S, ControllerTelemetry>(node, names)?;
         Ok(Self {
@@ -95,14 +100,17 @@ where
             meas_listener: listener(&open_event(node, names, Topic::Measured)?)?,
             gps_sub: subscriber(&gps_svc)?,
             meas_sub: subscriber(&meas_svc)?,
+            baro_sub: subscriber(&baro_svc)?,
             motor_pub: publisher(&motor_svc)?,
             telemetry_pub: publisher(&tel_svc)?,
             imu: Inbox::new(run_id),
             gps: Inbox::new(run_id),
             measured: Inbox::new(run_id),
+            baro: Inbox::new(run_id),
             imu_buf: Drained::default(),
             gps_buf: Drained::default(),
             meas_buf: Drained::default(),
+            baro_buf: Drained::default(),
             grace_ns: crate::realtime::DEFAULT_IMU_GRACE_US * 1_000,
             grace_polls: 0,
             send_errors: 0,
@@ -129,6 +137,13 @@ where
                     &self.gps_sub,
                     &mut self.gps,
                     &mut self.gps_buf,
+                    now,
+                    &mut self.receive_errors,
+                );
+                drain(
+                    &self.baro_sub,
+                    &mut self.baro,
+                    &mut self.baro_buf,
                     now,
                     &mut self.receive_errors,
                 );
@@ -192,6 +207,7 @@ where
             imu: self.imu_buf.as_slice(),
             gps: self.gps_buf.as_slice(),
             measured: self.meas_buf.as_slice(),
+            baro: self.baro_buf.as_slice(),
         });
         self.cycle_input = match source {
             MeasurementSource::Estimator => self.imu_buf.as_slice().last().map(|m| m.header),
@@ -200,6 +216,7 @@ where
         self.imu_buf.clear();
         self.gps_buf.clear();
         self.meas_buf.clear();
+        self.baro_buf.clear();
         out
     }
 
@@ -247,21 +264,27 @@ where
 
     /// Sequence gaps and refused messages over the sensor topics (health message).
     pub fn input_faults(&self) -> (u64, u64) {
-        let gaps = self.imu.seq.gaps + self.gps.seq.gaps + self.measured.seq.gaps;
-        let rejected = self.imu.rejected + self.gps.rejected + self.measured.rejected;
+        let gaps =
+            self.imu.seq.gaps + self.gps.seq.gaps + self.measured.seq.gaps + self.baro.seq.gaps;
+        let rejected =
+            self.imu.rejected + self.gps.rejected + self.measured.rejected + self.baro.rejected;
         (gaps, rejected)
     }
 
     /// Drain-buffer overflows (messages dropped because more arrived than a buffer holds).
     pub fn drain_overflows(&self) -> u64 {
-        self.imu_buf.overflow + self.gps_buf.overflow + self.meas_buf.overflow
+        self.imu_buf.overflow
+            + self.gps_buf.overflow
+            + self.meas_buf.overflow
+            + self.baro_buf.overflow
     }
 
-    pub fn topic_stats(&self) -> [(Topic, TopicStats); 3] {
+    pub fn topic_stats(&self) -> [(Topic, TopicStats); 4] {
         [
             (Topic::Imu, TopicStats::of(&self.imu)),
             (Topic::Gps, TopicStats::of(&self.gps)),
             (Topic::Measured, TopicStats::of(&self.measured)),
+            (Topic::Baro, TopicStats::of(&self.baro)),
         ]
     }
 }

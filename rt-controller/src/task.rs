@@ -15,15 +15,17 @@ use control_core::config::{ConfigError, ControllerConfig};
 use control_core::controller::{
     ControlInput, ControlOutput, Controller, ControllerKind, Measurement,
 };
-use control_core::estimator::config::GpsNoise;
-use control_core::estimator::{Estimator, EstimatorConfig, GpsReading, ImuReading, RejectCounts};
+use control_core::estimator::config::{BaroNoise, GpsNoise};
+use control_core::estimator::{
+    BaroReading, Estimator, EstimatorConfig, GpsReading, ImuReading, RejectCounts,
+};
 use control_core::failsafe::{Failsafe, FailsafeConfig, FailsafePhase, FailsafeSensing};
 use control_core::flight_mode::{Action, FailsafeCause, FlightMode, Inputs, Means};
 use control_core::model::VehicleParams;
 pub use control_core::setpoint::SetpointChange;
 use control_core::stall::StallLedger;
 use msgs::{
-    ControllerMode, ControllerTelemetry, FailsafeReason, GpsSample, Header, ImuSample,
+    BaroSample, ControllerMode, ControllerTelemetry, FailsafeReason, GpsSample, Header, ImuSample,
     MotorCommand, MotorMode, StateMeasurement,
 };
 use nalgebra::{Vector3, Vector4};
@@ -46,6 +48,9 @@ pub struct GpsSheet {
     pub position_std_h: f64,
     pub position_std_v: f64,
     pub velocity_std: f64,
+    /// The vertical noise to assume while a barometer aids the vertical (absent: unaided).
+    #[serde(default)]
+    pub position_std_v_aided: Option<f64>,
 }
 
 /// Most control instants caught up in one cycle.
@@ -91,6 +96,9 @@ pub struct ControllerTaskConfig {
     /// Sensor profile name, for reports.
     pub sensors_profile: String,
     pub gps_noise: GpsSheet,
+    /// The barometer's data sheet, when the vehicle has one.
+    #[serde(default)]
+    pub baro: Option<BaroNoise>,
     pub gps_latency_s: f64,
     pub gps_period_s: f64,
     pub mag_field_ned: [f64; 3],
@@ -227,6 +235,7 @@ pub struct CycleInput<'a> {
     pub imu: &'a [ImuSample],
     pub gps: &'a [GpsSample],
     pub measured: &'a [StateMeasurement],
+    pub baro: &'a [BaroSample],
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -267,6 +276,8 @@ pub struct TaskCounters {
     pub imu_refused: u64,
     pub gps_used: u64,
     pub gps_refused: u64,
+    pub baro_used: u64,
+    pub baro_refused: u64,
     pub measurements_used: u64,
 }
 
@@ -429,10 +440,15 @@ impl ControllerTask {
             position_std_h: cfg.gps_noise.position_std_h,
             position_std_v: cfg.gps_noise.position_std_v,
             velocity_std: cfg.gps_noise.velocity_std,
+            position_std_v_aided: cfg
+                .gps_noise
+                .position_std_v_aided
+                .unwrap_or(cfg.gps_noise.position_std_v),
         };
         let mut e = Estimator::new(
             &cfg.estimator,
             &sheet,
+            cfg.baro.as_ref(),
             cfg.vehicle.g,
             &Vector3::from(cfg.mag_field_ned),
             position,
@@ -545,6 +561,23 @@ impl ControllerTask {
                 self.counters.gps_used += 1;
             } else {
                 self.counters.gps_refused += 1;
+            }
+        }
+    }
+
+    fn feed_baro(&mut self, b: &BaroSample) {
+        if self.needs_reinit {
+            return;
+        }
+        let reading = BaroReading {
+            stamp: self.seconds(b.header.stamp_ns),
+            altitude: b.altitude_m,
+        };
+        if let Some(e) = self.estimator.as_mut() {
+            if e.on_baro(&reading) {
+                self.counters.baro_used += 1;
+            } else {
+                self.counters.baro_refused += 1;
             }
         }
     }
@@ -805,34 +838,54 @@ impl ControllerTask {
         let latency_ns = (self.cfg.gps_latency_s * 1e9) as u64;
         match self.cfg.source {
             MeasurementSource::Estimator => {
-                // Merge by publication stamp: the sensors process's order (GPS before IMU).
-                let (mut i, mut g) = (0, 0);
-                while i < inp.imu.len() || g < inp.gps.len() {
-                    let take_gps = match (inp.imu.get(i), inp.gps.get(g)) {
-                        (Some(a), Some(b)) => b.header.publish_ns <= a.header.publish_ns,
-                        (None, Some(_)) => true,
-                        _ => false,
+                // Merge by publication stamp: the sensors process's order (GPS, IMU,
+                // barometer within a step; ties in that order).
+                let (mut i, mut g, mut b) = (0, 0, 0);
+                loop {
+                    let heads = [
+                        inp.gps.get(g).map(|m| m.header.publish_ns),
+                        inp.imu.get(i).map(|m| m.header.publish_ns),
+                        inp.baro.get(b).map(|m| m.header.publish_ns),
+                    ];
+                    let mut next: Option<(usize, u64)> = None;
+                    for (k, h) in heads.iter().enumerate() {
+                        if let Some(p) = *h {
+                            if next.is_none_or(|(_, q)| p < q) {
+                                next = Some((k, p));
+                            }
+                        }
+                    }
+                    let Some((which, _)) = next else {
+                        break;
                     };
-                    let stamp = if take_gps {
+                    let stamp = match which {
                         // Delivered at the plant step its latency ends on (half a step early
                         // against rounding): before that instant's law step, as in lockstep.
-                        (inp.gps[g].header.stamp_ns + latency_ns).saturating_sub(500_000)
-                    } else {
-                        inp.imu[i].header.stamp_ns
+                        0 => (inp.gps[g].header.stamp_ns + latency_ns).saturating_sub(500_000),
+                        1 => inp.imu[i].header.stamp_ns,
+                        _ => inp.baro[b].header.stamp_ns,
                     };
                     // Every instant before this input is complete: step the law for it.
                     while j <= index && stamp > instant_ns(j) && self.newest_input_ns.is_some() {
                         self.step_law(j);
                         j += 1;
                     }
-                    if take_gps {
-                        let s = inp.gps[g];
-                        self.feed_gps(&s);
-                        g += 1;
-                    } else {
-                        let s = inp.imu[i];
-                        self.feed_imu(&s);
-                        i += 1;
+                    match which {
+                        0 => {
+                            let s = inp.gps[g];
+                            self.feed_gps(&s);
+                            g += 1;
+                        }
+                        1 => {
+                            let s = inp.imu[i];
+                            self.feed_imu(&s);
+                            i += 1;
+                        }
+                        _ => {
+                            let s = inp.baro[b];
+                            self.feed_baro(&s);
+                            b += 1;
+                        }
                     }
                 }
             }
@@ -1182,7 +1235,9 @@ pub(crate) mod tests {
                 position_std_h: 0.02,
                 position_std_v: 0.02,
                 velocity_std: 0.02,
+                position_std_v_aided: None,
             },
+            baro: None,
             gps_latency_s: 0.0,
             gps_period_s: 0.1,
             mag_field_ned: [0.5, 0.0, 0.866],
@@ -1227,6 +1282,7 @@ pub(crate) mod tests {
             imu: &[],
             gps: &[],
             measured,
+            baro: &[],
         }
     }
 

@@ -229,7 +229,13 @@ fn controller_task(start: u64) -> rt_controller::task::ControllerTask {
             position_std_h: 0.02,
             position_std_v: 0.02,
             velocity_std: 0.02,
+            position_std_v_aided: Some(5.0),
         },
+        // With the barometer: its drain and fusion are on the measured path too.
+        baro: Some(control_core::estimator::config::BaroNoise {
+            noise_std: 0.1,
+            bias_walk: 0.02,
+        }),
         gps_latency_s: 0.0,
         gps_period_s: 0.1,
         mag_field_ned: [0.5, 0.0, 0.866],
@@ -260,8 +266,8 @@ fn drain_all<S: msgs::iceoryx2::service::Service, M: msgs::Message>(
     n
 }
 
-/// The controller process's real cycle (estimator mode) — drain the IMU/GPS/run-control
-/// subscribers (validation, sequence accounting), estimator, ADRC law, freshness/failsafe
+/// The controller process's real cycle (estimator mode) — drain the IMU/GPS/barometer/
+/// run-control subscribers (validation, sequence accounting), estimator, ADRC law, freshness/failsafe
 /// logic, deadline accounting, publish motor command and telemetry, health every 100th cycle —
 /// over the product's `msgs::Transport` as in the process, 10 000 cycles. The peers are in the
 /// loop too: sensors/supervisor publish IMU, GPS and run control; plant and
@@ -280,8 +286,8 @@ fn controller_node_cycle_with_iceoryx2_io_allocates_nothing() {
     use msgs::iceoryx2::prelude::*;
     use msgs::Topic;
     use msgs::{
-        ControllerTelemetry, GpsSample, Header, HealthStats, ImuSample, MotorCommand, RunControl,
-        ServiceNames, Transport, GPS_POS_VALID, GPS_VEL_VALID,
+        BaroSample, ControllerTelemetry, GpsSample, Header, HealthStats, ImuSample, MotorCommand,
+        RunControl, ServiceNames, Transport, GPS_POS_VALID, GPS_VEL_VALID,
     };
     use rt_controller::node::ControllerNode;
     use rt_controller::task::MeasurementSource;
@@ -307,6 +313,9 @@ fn controller_node_cycle_with_iceoryx2_io_allocates_nothing() {
         .expect("imu notifier");
     let gps_pub = msgs::publisher(&msgs::open_service::<_, GpsSample>(&node, &names).expect("svc"))
         .expect("gps pub");
+    let baro_pub =
+        msgs::publisher(&msgs::open_service::<_, BaroSample>(&node, &names).expect("svc"))
+            .expect("baro pub");
     let ctl_pub =
         msgs::publisher(&msgs::open_service::<_, RunControl>(&node, &names).expect("svc"))
             .expect("control pub");
@@ -335,8 +344,8 @@ fn controller_node_cycle_with_iceoryx2_io_allocates_nothing() {
         }
         let stamp = START + k * P;
         // The peers' publishing (sensors, supervisor): one IMU sample per cycle, a GPS fix
-        // every 10th (before the IMU sample of the same instant), run control
-        // every 100th.
+        // every 10th (before the IMU sample of the same instant), a barometer sample every
+        // 2nd (after it), run control every 100th.
         let (c, n) = gated(|| {
             let mut n = 0u64;
             let w = (k as f64 * 0.37).sin() * 0.05;
@@ -358,6 +367,14 @@ fn controller_node_cycle_with_iceoryx2_io_allocates_nothing() {
             });
             let _ = imu_ready.notify();
             n += 1;
+            if k.is_multiple_of(2) {
+                // A 50 Hz barometer, after the IMU sample of its instant.
+                let _ = baro_pub.send_copy(BaroSample {
+                    header: Header::new(RUN, k / 2, stamp, stamp + 350_000),
+                    altitude_m: 31.0 + w,
+                });
+                n += 1;
+            }
             if k.is_multiple_of(100) {
                 let _ = ctl_pub.send_copy(RunControl {
                     header: Header::new(RUN, k / 100, stamp, stamp + 100_000),
@@ -437,6 +454,7 @@ fn controller_node_cycle_with_iceoryx2_io_allocates_nothing() {
     assert_eq!(c.failsafe_entries, 0, "{c:?}");
     assert!(c.law_steps >= ITERATIONS as u64, "{c:?}");
     assert!(c.gps_used >= (ITERATIONS / 10) as u64, "{c:?}");
+    assert!(c.baro_used >= (ITERATIONS / 2) as u64, "{c:?}");
     assert!(ports.imu.seq.received >= ITERATIONS as u64);
     assert!(shell.control.seq.received >= (ITERATIONS / 100) as u64);
     assert!(!shell.stop_requested);

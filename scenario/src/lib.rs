@@ -289,6 +289,25 @@ impl Scenario {
             range(&f("lsb"), c.lsb, 0.0, 1e3, false)?;
             range(&f("range"), c.range, 0.0, 1e6, true)?;
         }
+        if let Some(b) = self.sensors.baro_config() {
+            range("sensors.baro.rate_hz", b.rate_hz, 0.0, 1000.0, true)?;
+            range("sensors.baro.noise_std_m", b.noise_std_m, 0.0, 100.0, false)?;
+            range(
+                "sensors.baro.initial_bias_std_m",
+                b.initial_bias_std_m,
+                0.0,
+                1000.0,
+                false,
+            )?;
+            range(
+                "sensors.baro.bias_walk_m_per_sqrt_s",
+                b.bias_walk_m_per_sqrt_s,
+                0.0,
+                10.0,
+                false,
+            )?;
+            range("sensors.baro.lsb_m", b.lsb_m, 0.0, 10.0, false)?;
+        }
         let gps = self.sensors.gps_config();
         range("sensors.gps.period_s", gps.period_s, 0.001, 10.0, false)?;
         range(
@@ -449,6 +468,28 @@ mod tests {
             paper.step(&f);
         }
         assert_ne!(paper.state(), lockstep.state());
+    }
+
+    #[test]
+    fn a_bad_barometer_is_refused_by_name() {
+        let bad = |field: &str| {
+            let baro = "rate_hz = 50\nnoise_std_m = 0.1\ninitial_bias_std_m = 10\n\
+                        bias_walk_m_per_sqrt_s = 0.02\nlsb_m = 0.08\n"
+                .replace(&format!("\n{field} = "), &format!("\n{field} = -1 #"))
+                .replacen(&format!("{field} = 50"), &format!("{field} = -1"), 1);
+            let text =
+                format!("{PAPER_TOML}\n[sensors]\nprofile = \"realistic\"\n[sensors.baro]\n{baro}");
+            Scenario::from_toml_str(&text, "test")
+                .expect_err("refused")
+                .to_string()
+        };
+        for field in ["rate_hz", "noise_std_m", "bias_walk_m_per_sqrt_s", "lsb_m"] {
+            let e = bad(field);
+            assert!(
+                e.contains(&format!("sensors.baro.{field}")) && e.contains("-1"),
+                "{field}: {e}"
+            );
+        }
     }
 
     #[test]

@@ -5,14 +5,14 @@
 //! ```toml
 //! [[faults]]
 //! t = 30.0            # start (s of scenario time)
-//! target = "gps"      # gps | imu | sensors | controller (or rt-controller) | plant-sim
+//! target = "gps"      # gps | imu | baro | sensors | controller (or rt-controller) | plant-sim
 //! kind = "wrong"      # see `FaultKind`
 //! duration = 5.0      # s (0 = instantaneous: kill)
 //! value = 20.0        # kind-specific magnitude (see `FaultKind`)
 //! ```
 
 use crate::noise::Stream;
-use control_core::estimator::{GpsReading, ImuReading};
+use control_core::estimator::{BaroReading, GpsReading, ImuReading};
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 use std::fmt;
@@ -22,6 +22,7 @@ use std::fmt;
 pub enum Target {
     Gps,
     Imu,
+    Baro,
     Sensors,
     /// The controller process; `rt-controller` (its binary's name) is accepted too.
     #[serde(alias = "rt-controller")]
@@ -32,17 +33,17 @@ pub enum Target {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum FaultKind {
-    /// GPS/IMU: repeats the last sample's values (new stamps).
+    /// GPS/IMU/barometer: repeats the last sample's values (new stamps).
     Stuck,
     /// GPS: NaN, Inf and 1e9 in turn.
     Garbage,
-    /// GPS: position offset by `value` metres (north).
+    /// GPS: position offset by `value` metres (north); barometer: altitude offset by `value` m.
     Wrong,
     /// GPS: `value` seconds of extra latency.
     Delayed,
-    /// GPS: each sample lost with probability `value`.
+    /// GPS/barometer: each sample lost with probability `value` (1 = lost).
     Intermittent,
-    /// IMU: NaN in every channel.
+    /// IMU/barometer: NaN in every channel.
     Nan,
     /// IMU: every channel at its range limit.
     Saturated,
@@ -74,12 +75,11 @@ impl FaultKind {
     pub fn targets(self) -> &'static [Target] {
         use Target::*;
         match self {
-            FaultKind::Stuck => &[Gps, Imu],
-            FaultKind::Garbage
-            | FaultKind::Wrong
-            | FaultKind::Delayed
-            | FaultKind::Intermittent => &[Gps],
-            FaultKind::Nan | FaultKind::Saturated => &[Imu],
+            FaultKind::Stuck => &[Gps, Imu, Baro],
+            FaultKind::Wrong | FaultKind::Intermittent => &[Gps, Baro],
+            FaultKind::Garbage | FaultKind::Delayed => &[Gps],
+            FaultKind::Nan => &[Imu, Baro],
+            FaultKind::Saturated => &[Imu],
             FaultKind::Kill | FaultKind::Stop => &[Sensors, Controller, PlantSim],
             FaultKind::Overrun => &[Controller],
         }
@@ -91,6 +91,7 @@ impl fmt::Display for Target {
         f.write_str(match self {
             Target::Gps => "gps",
             Target::Imu => "imu",
+            Target::Baro => "baro",
             Target::Sensors => "sensors",
             Target::Controller => "controller",
             Target::PlantSim => "plant-sim",
@@ -232,11 +233,15 @@ pub struct SensorFaultInjector {
     faults: Vec<Fault>,
     last_imu: Option<ImuReading>,
     last_gps: Option<GpsReading>,
+    last_baro: Option<BaroReading>,
     garbage_turn: u32,
     rng: Stream,
+    /// The barometer's own stream: its faults never shift the GPS's draws.
+    baro_rng: Stream,
     /// Samples a fault altered or dropped, per target.
     pub imu_altered: u64,
     pub gps_altered: u64,
+    pub baro_altered: u64,
 }
 
 impl SensorFaultInjector {
@@ -245,15 +250,18 @@ impl SensorFaultInjector {
             faults: schedule
                 .faults
                 .iter()
-                .filter(|f| matches!(f.target, Target::Gps | Target::Imu))
+                .filter(|f| matches!(f.target, Target::Gps | Target::Imu | Target::Baro))
                 .copied()
                 .collect(),
             last_imu: None,
             last_gps: None,
+            last_baro: None,
             garbage_turn: 0,
             rng: Stream::new(seed, 300),
+            baro_rng: Stream::new(seed, 301),
             imu_altered: 0,
             gps_altered: 0,
+            baro_altered: 0,
         }
     }
 
@@ -353,6 +361,40 @@ impl SensorFaultInjector {
         }
         Some(out)
     }
+
+    /// The barometer sample as the faulty sensor delivers it: `None` when lost.
+    pub fn baro(&mut self, s: BaroReading) -> Option<BaroReading> {
+        let Some(f) = self.active(Target::Baro, s.stamp) else {
+            self.last_baro = Some(s);
+            return Some(s);
+        };
+        self.baro_altered += 1;
+        let out = match f.kind {
+            FaultKind::Stuck => BaroReading {
+                stamp: s.stamp,
+                ..self.last_baro.unwrap_or(s)
+            },
+            FaultKind::Nan => BaroReading {
+                stamp: s.stamp,
+                altitude: f64::NAN,
+            },
+            FaultKind::Wrong => BaroReading {
+                altitude: s.altitude + f.value,
+                ..s
+            },
+            FaultKind::Intermittent => {
+                if self.baro_rng.uniform(0.0, 1.0) < f.value {
+                    return None;
+                }
+                s
+            }
+            _ => s,
+        };
+        if f.kind != FaultKind::Stuck {
+            self.last_baro = Some(s);
+        }
+        Some(out)
+    }
 }
 
 #[cfg(test)]
@@ -449,5 +491,28 @@ mod tests {
         assert_eq!(inj.gps(g(1.5, 7.0)).map(|r| r.0.position[0]), Some(5.0));
         assert_eq!(inj.gps(g(2.1, 8.0)).map(|r| r.0.position[0]), Some(8.0));
         assert_eq!(inj.gps_altered, 2);
+    }
+
+    #[test]
+    fn baro_faults_alter_samples_only_while_active() {
+        let text = "[[faults]]\nt = 1.0\ntarget = \"baro\"\nkind = \"stuck\"\nduration = 1.0\n\n\
+                    [[faults]]\nt = 3.0\ntarget = \"baro\"\nkind = \"intermittent\"\nduration = 1.0\nvalue = 1.0\n\n\
+                    [[faults]]\nt = 5.0\ntarget = \"baro\"\nkind = \"nan\"\nduration = 1.0\n";
+        let mut inj =
+            SensorFaultInjector::new(&FaultSchedule::from_toml_str(text, "x").unwrap(), 1);
+        let b = |stamp: f64, altitude: f64| BaroReading { stamp, altitude };
+        let alt = |r: Option<BaroReading>| r.map(|r| r.altitude);
+        assert_eq!(alt(inj.baro(b(0.9, 5.0))), Some(5.0));
+        assert_eq!(alt(inj.baro(b(1.1, 6.0))), Some(5.0));
+        assert_eq!(alt(inj.baro(b(2.1, 8.0))), Some(8.0));
+        assert_eq!(inj.baro(b(3.5, 8.0)), None);
+        assert!(alt(inj.baro(b(5.5, 8.0))).is_some_and(f64::is_nan));
+        assert_eq!(inj.baro_altered, 3);
+        let bad = text.replace("kind = \"nan\"", "kind = \"garbage\"");
+        let e = FaultSchedule::from_toml_str(&bad, "x").unwrap_err().0;
+        assert!(
+            e.contains("faults[2].target = baro") && e.contains("allowed: gps"),
+            "{e}"
+        );
     }
 }

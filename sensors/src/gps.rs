@@ -100,12 +100,23 @@ impl GpsConfig {
 
     /// The receiver's total 1σ errors as a data sheet states them (white and slow parts
     /// together), floored at 1 cm and 1 cm/s: what an estimator should assume.
+    ///
+    /// With another altitude reference (a barometer) the vertical fix is weighted as what its
+    /// slow error is worth over time: N fixes of a Gauss–Markov error of correlation time τ
+    /// carry the information of N·T/(2τ) independent ones (T the period), so its variance per
+    /// fix is σ_gm²·2τ/T (plus the white part). As white noise of its total σ, the M8's
+    /// 2.5 m vertical drift would pull the barometer's relative altitude along with it.
     pub fn noise_sheet(&self) -> control_core::estimator::config::GpsNoise {
         let total = |w: f64, gm: f64| (w * w + gm * gm).sqrt().max(0.01);
+        let correlated = (2.0 * self.gauss_markov_tau_s / self.period_s).max(1.0);
+        let aided = (self.position_std_v.powi(2) + self.gauss_markov_std_v.powi(2) * correlated)
+            .sqrt()
+            .max(0.01);
         control_core::estimator::config::GpsNoise {
             position_std_h: total(self.position_std_h, self.gauss_markov_std_h),
             position_std_v: total(self.position_std_v, self.gauss_markov_std_v),
             velocity_std: self.velocity_std.max(0.01),
+            position_std_v_aided: aided,
         }
     }
 

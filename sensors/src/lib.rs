@@ -7,6 +7,7 @@
 //! per-sample standard deviation σ_d = N·√f_s. A bias random walk of density K (unit·√Hz⁻¹·s⁻¹,
 //! i.e. unit/s/√Hz) grows by K·√Δt per step of Δt.
 
+pub mod baro;
 pub mod faults;
 pub mod gps;
 pub mod imu;
@@ -18,6 +19,7 @@ pub mod stage;
 pub mod truth;
 pub mod wire;
 
+pub use baro::{BaroConfig, BaroEmulator};
 pub use gps::{GpsConfig, GpsEmulator, GpsSample};
 pub use imu::{ImuConfig, ImuEmulator, ImuSample};
 pub use profile::{SensorProfile, SensorsConfig};

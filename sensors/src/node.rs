@@ -13,8 +13,9 @@ use msgs::iceoryx2::port::publisher::Publisher;
 use msgs::iceoryx2::port::subscriber::Subscriber;
 use msgs::iceoryx2::prelude::FileDescriptorBased;
 use msgs::{
-    drain_into, listener, notifier, open_event, open_service, publisher, subscriber, Drained,
-    GpsSample, ImuSample, Inbox, ServiceNames, StateMeasurement, Topic, Transport, TruthState,
+    drain_into, listener, notifier, open_event, open_service, publisher, subscriber, BaroSample,
+    Drained, GpsSample, ImuSample, Inbox, ServiceNames, StateMeasurement, Topic, Transport,
+    TruthState,
 };
 use nalgebra::Vector3;
 use rt_runtime::process::TopicStats;
@@ -34,6 +35,8 @@ pub struct SensorsExtra {
     pub imu_faulted: u64,
     pub gps_faulted: u64,
     pub measured_published: u64,
+    pub baro_published: u64,
+    pub baro_faulted: u64,
     pub gps_produced: u64,
     pub gps_dropped: u64,
     pub gps_outage_skipped: u64,
@@ -68,11 +71,12 @@ pub struct SensorsNode {
     imu_pub: Publisher<Transport, ImuSample, ()>,
     gps_pub: Publisher<Transport, GpsSample, ()>,
     meas_pub: Publisher<Transport, StateMeasurement, ()>,
+    baro_pub: Publisher<Transport, BaroSample, ()>,
     truth: Inbox<TruthState>,
     run_id: u64,
     start_ns: u64,
     plant_step_s: f64,
-    seq: [u64; 3],
+    seq: [u64; 4],
     first: bool,
     boundary_to_truth: Histogram<u64>,
     truth_to_sample: Histogram<u64>,
@@ -111,11 +115,12 @@ impl SensorsNode {
             imu_pub: publisher(&open_service::<_, ImuSample>(node, names)?)?,
             gps_pub: publisher(&open_service::<_, GpsSample>(node, names)?)?,
             meas_pub: publisher(&open_service::<_, StateMeasurement>(node, names)?)?,
+            baro_pub: publisher(&open_service::<_, BaroSample>(node, names)?)?,
             truth: Inbox::new(run_id),
             run_id,
             start_ns,
             plant_step_s,
-            seq: [0; 3],
+            seq: [0; 4],
             first: true,
             x: SensorsExtra {
                 profile: profile.to_string(),
@@ -141,6 +146,7 @@ impl SensorsNode {
             imu_pub,
             gps_pub,
             meas_pub,
+            baro_pub,
             imu_ready,
             measured_ready,
             seq,
@@ -174,6 +180,16 @@ impl SensorsNode {
                     let sent = imu_pub.send_copy(msg).map(|_| x.imu_published += 1);
                     sent.is_ok() && imu_ready.notify().is_ok()
                 }
+                SensorEvent::Baro(r) => {
+                    // Drained with the next IMU sample's wake-up (it follows the IMU sample
+                    // of its step): no event of its own.
+                    let msg = wire::baro(run_id, seq[3], stamp, now_ns(), &r);
+                    seq[3] += 1;
+                    baro_pub
+                        .send_copy(msg)
+                        .map(|_| x.baro_published += 1)
+                        .is_ok()
+                }
             };
             if !sent {
                 x.send_errors += 1;
@@ -182,6 +198,7 @@ impl SensorsNode {
         let c = self.stage.counters();
         self.x.imu_faulted = c.imu_faulted;
         self.x.gps_faulted = c.gps_faulted;
+        self.x.baro_faulted = c.baro_faulted;
     }
 }
 

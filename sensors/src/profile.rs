@@ -1,8 +1,9 @@
 //! Sensor profiles of a scenario: `truth` (sampled true state, no emulated sensors), `paper`
-//! (the paper's ideal-ish HIL sensors), `realistic` (M8-class GPS) and `rtk` (RTK-fixed
-//! F9P-class GPS), each a full IMU + GPS
-//! configuration that individual fields can override.
+//! (the paper's ideal-ish HIL sensors), `realistic` (M8-class GPS and a consumer barometer)
+//! and `rtk` (RTK-fixed F9P-class GPS), each a full IMU + GPS (+ barometer) configuration
+//! that individual sections can replace.
 
+use crate::baro::BaroConfig;
 use crate::gps::GpsConfig;
 use crate::imu::ImuConfig;
 use serde::{Deserialize, Serialize};
@@ -50,6 +51,16 @@ impl SensorProfile {
             _ => GpsConfig::paper(),
         }
     }
+
+    /// The profile's barometer: the consumer one on `realistic` (its GPS alone leaves the
+    /// altitude metres off); none on `paper` (the reproduction) and `rtk` (centimetre vertical
+    /// already).
+    pub fn baro(self) -> Option<BaroConfig> {
+        match self {
+            SensorProfile::Realistic => Some(BaroConfig::consumer()),
+            _ => None,
+        }
+    }
 }
 
 /// `[sensors]` of a scenario: a profile, and optional full replacements of its IMU/GPS parts.
@@ -62,6 +73,11 @@ pub struct SensorsConfig {
     pub imu: Option<ImuConfig>,
     /// Replaces the profile's GPS configuration when given.
     pub gps: Option<GpsConfig>,
+    /// Whether the vehicle has a barometer; absent: the profile's choice (`realistic` has
+    /// one), or yes when `[sensors.baro]` is given.
+    pub barometer: Option<bool>,
+    /// Replaces the profile's barometer configuration when given.
+    pub baro: Option<BaroConfig>,
 }
 
 impl SensorsConfig {
@@ -71,5 +87,13 @@ impl SensorsConfig {
 
     pub fn gps_config(&self) -> GpsConfig {
         self.gps.clone().unwrap_or_else(|| self.profile.gps())
+    }
+
+    /// The barometer the vehicle has, if any (never on sampled truth).
+    pub fn baro_config(&self) -> Option<BaroConfig> {
+        if self.profile == SensorProfile::Truth || self.barometer == Some(false) {
+            return None;
+        }
+        self.baro.or_else(|| self.profile.baro())
     }
 }

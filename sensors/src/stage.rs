@@ -1,18 +1,19 @@
 //! The one sensor pipeline, pure, shared by lockstep and the `sensors` process: per plant step,
 //! the GPS emulator ticks, its fixes pass the fault injector and the hold-back (delay) line,
-//! and at the IMU's (or, on sampled truth, the controller's) rate a sample is taken and passed
-//! through the faults. Written once so the simulated and the real-time vehicle see the same
+//! at the IMU's (or, on sampled truth, the controller's) rate a sample is taken and passed
+//! through the faults, and so is a barometer sample at the barometer's rate. Written once so the simulated and the real-time vehicle see the same
 //! samples, including what the capped delay line drops under long delays.
 //!
 //! Allocation-free after `new` (the delay line is reserved to its cap): the `sensors` process
 //! runs [`SensorStage::step`] inside its real-time loop.
 
+use crate::baro::BaroEmulator;
 use crate::faults::{FaultSchedule, SensorFaultInjector};
 use crate::gps::GpsEmulator;
 use crate::imu::ImuEmulator;
 use crate::profile::{SensorProfile, SensorsConfig};
 use crate::truth::{MeasurementConfig, TrueKinematics, TruthSampler};
-use control_core::estimator::{GpsReading, ImuReading};
+use control_core::estimator::{BaroReading, GpsReading, ImuReading};
 use control_core::Measurement;
 use quad_config::steps_per;
 use std::collections::VecDeque;
@@ -21,13 +22,15 @@ use std::collections::VecDeque;
 /// allows, 10 s, with margin); beyond it the oldest is dropped rather than allocating.
 pub const LATE_GPS_CAPACITY: usize = 128;
 
-/// What one plant step produced, in the order a receiver must see it (GPS before IMU).
+/// What one plant step produced, in the order a receiver must see it (GPS, IMU, barometer).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum SensorEvent {
     /// A GPS fix delivered now (stamped with its time of validity).
     Gps(GpsReading),
     /// An IMU sample taken now.
     Imu(ImuReading),
+    /// A barometer sample taken now.
+    Baro(BaroReading),
     /// A sampled-truth measurement taken now (`truth` profile).
     Measured(Measurement),
 }
@@ -44,6 +47,9 @@ pub struct StageCounters {
     /// Samples a scheduled fault altered or dropped.
     pub imu_faulted: u64,
     pub gps_faulted: u64,
+    /// Barometer samples taken, and altered or dropped by a fault.
+    pub baro_produced: u64,
+    pub baro_faulted: u64,
 }
 
 // One per process or run: the size difference of the variants does not matter.
@@ -59,7 +65,15 @@ enum Source {
         /// Fixes a `delayed` fault holds back: (delivery time, reading), in order.
         late_gps: VecDeque<(f64, GpsReading)>,
         delay_overflow: u64,
+        baro: Option<BaroClock>,
     },
+}
+
+/// The barometer and its sampling instants (plant steps).
+struct BaroClock {
+    emulator: BaroEmulator,
+    every: u64,
+    next_k: u64,
 }
 
 /// The sensors of one vehicle.
@@ -96,6 +110,15 @@ impl SensorStage {
                 let imu_cfg = sensors.imu_config();
                 let every = steps_per(1.0 / imu_cfg.rate_hz, plant_step, "sensors.imu.rate_hz")
                     .map_err(|e| e.to_string())?;
+                let baro = match sensors.baro_config() {
+                    Some(cfg) => Some(BaroClock {
+                        every: steps_per(1.0 / cfg.rate_hz, plant_step, "sensors.baro.rate_hz")
+                            .map_err(|e| e.to_string())?,
+                        emulator: BaroEmulator::new(cfg, seed),
+                        next_k: 0,
+                    }),
+                    None => None,
+                };
                 (
                     Source::Emulated {
                         imu: ImuEmulator::new(imu_cfg, gravity, seed),
@@ -103,6 +126,7 @@ impl SensorStage {
                         faults: SensorFaultInjector::new(faults, seed),
                         late_gps: VecDeque::with_capacity(LATE_GPS_CAPACITY),
                         delay_overflow: 0,
+                        baro,
                     },
                     every,
                 )
@@ -141,6 +165,7 @@ impl SensorStage {
                 faults,
                 late_gps,
                 delay_overflow,
+                baro,
             } => {
                 gps.tick(t, truth);
                 while let Some(g) = gps.poll(t) {
@@ -161,6 +186,12 @@ impl SensorStage {
                 if sample_now {
                     let ranges = (imu.config().gyro.range, imu.config().accel.range);
                     emit(SensorEvent::Imu(faults.imu(imu.sample(t, truth), ranges)));
+                }
+                if let Some(b) = baro.as_mut().filter(|b| k >= b.next_k) {
+                    b.next_k = (k / b.every + 1) * b.every;
+                    if let Some(r) = faults.baro(b.emulator.sample(t, truth)) {
+                        emit(SensorEvent::Baro(r));
+                    }
                 }
             }
         }
@@ -198,8 +229,11 @@ impl SensorStage {
                 gps,
                 faults,
                 delay_overflow,
+                baro,
                 ..
             } => StageCounters {
+                baro_produced: baro.as_ref().map_or(0, |b| b.emulator.produced),
+                baro_faulted: faults.baro_altered,
                 gps_produced: gps.produced,
                 gps_dropped: gps.dropped,
                 gps_outage_skipped: gps.outage_skipped,
@@ -262,6 +296,7 @@ mod tests {
                     gps += 1;
                 }
                 SensorEvent::Measured(_) => panic!("no truth on the paper profile"),
+                SensorEvent::Baro(_) => panic!("no barometer on the paper profile"),
             });
             k += stride;
         }
@@ -314,6 +349,43 @@ mod tests {
             "what is neither delivered nor dropped is still in the line: {c:?}"
         );
         assert!(c.gps_delay_overflow > 0);
+    }
+
+    #[test]
+    fn the_barometer_samples_at_its_rate_after_the_imu() {
+        let sensors: SensorsConfig =
+            toml::from_str("profile = \"realistic\"").expect("realistic sensors");
+        let mut s = stage_of(&sensors, vec![]);
+        let (mut baro, mut imu) = (0, 0);
+        for k in 0..10_000 {
+            let mut imu_now = false;
+            s.step(k, k as f64 * 1e-3, &hover(), |e| match e {
+                SensorEvent::Imu(_) => {
+                    imu += 1;
+                    imu_now = true;
+                }
+                SensorEvent::Baro(b) => {
+                    assert!(
+                        k % 20 != 0 || imu_now,
+                        "the barometer before the IMU at {k}"
+                    );
+                    assert!((b.altitude - 1.0).abs() < 50.0, "{b:?}");
+                    baro += 1;
+                }
+                _ => {}
+            });
+        }
+        assert_eq!(
+            (imu, baro),
+            (1000, 500),
+            "100 Hz IMU, 50 Hz barometer over 10 s"
+        );
+        assert_eq!(s.counters().baro_produced, 500);
+        let off: SensorsConfig =
+            toml::from_str("profile = \"realistic\"\nbarometer = false").expect("no baro");
+        assert!(off.baro_config().is_none());
+        let paper: SensorsConfig = toml::from_str("profile = \"paper\"").expect("paper");
+        assert!(paper.baro_config().is_none());
     }
 
     #[test]

@@ -1,11 +1,13 @@
 //! The sensor stage's samples as the `msgs` messages the sensors process publishes (and
 //! lockstep feeds the controller task): one definition of the stamps, so both carry the same
-//! bits. IMU and sampled-truth messages are stamped with the plant instant they sample, a GPS
+//! bits. IMU, barometer and sampled-truth messages are stamped with the plant instant they sample, a GPS
 //! fix with its time of validity on the run's clock.
 
-use control_core::estimator::{GpsReading, ImuReading};
+use control_core::estimator::{BaroReading, GpsReading, ImuReading};
 use control_core::Measurement;
-use msgs::{GpsSample, Header, ImuSample, StateMeasurement, GPS_POS_VALID, GPS_VEL_VALID};
+use msgs::{
+    BaroSample, GpsSample, Header, ImuSample, StateMeasurement, GPS_POS_VALID, GPS_VEL_VALID,
+};
 
 pub fn imu(run_id: u64, seq: u64, stamp_ns: u64, publish_ns: u64, r: &ImuReading) -> ImuSample {
     ImuSample {
@@ -26,6 +28,14 @@ pub fn gps(run_id: u64, seq: u64, start_ns: u64, publish_ns: u64, r: &GpsReading
         vel_ned: r.velocity.into(),
         valid: GPS_POS_VALID | GPS_VEL_VALID,
         reserved: [0; 7],
+    }
+}
+
+/// Stamped, like an IMU sample, with the plant instant it samples.
+pub fn baro(run_id: u64, seq: u64, stamp_ns: u64, publish_ns: u64, r: &BaroReading) -> BaroSample {
+    BaroSample {
+        header: Header::new(run_id, seq, stamp_ns, publish_ns),
+        altitude_m: r.altitude,
     }
 }
 

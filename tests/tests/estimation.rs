@@ -152,6 +152,104 @@ fn rtk_profile_estimates_and_tracks_at_centimetre_level() {
     assert!(c.z.rms_error < 0.05, "z tracking RMS {}", c.z.rms_error);
 }
 
+/// z estimation error (estimate − truth, m) of every control sample.
+fn z_errors(r: &RunRecord) -> Vec<(f64, f64)> {
+    r.samples
+        .iter()
+        .map(|s| (s.t, s.measured[2] - s.state[2]))
+        .collect()
+}
+
+fn rms(v: impl Iterator<Item = f64>) -> f64 {
+    let (mut n, mut s) = (0usize, 0.0);
+    for x in v {
+        n += 1;
+        s += x * x;
+    }
+    (s / n.max(1) as f64).sqrt()
+}
+
+#[test]
+fn the_barometer_holds_the_realistic_altitude_to_its_own_drift() {
+    // The consumer barometer of the realistic profile, zeroed at take-off: its altitude is off
+    // by its bias drift since then, b(t) − b(0) (a 0.02 m/√s random walk: 0.13 m RMS over the
+    // 80 s flight in expectation). Nothing on board tells that drift from a slow climb (the
+    // GPS's vertical error is metres and correlated over minutes), so the estimate can do no
+    // better than it: over seeds, its z RMS must be of the drift's size, and far from the
+    // M8's metres of vertical GPS drift.
+    let cfg = sensors::BaroConfig::consumer();
+    let seeds = 1..=8u64;
+    let (mut est_sum, mut drift_sum, mut track_sum) = (0.0, 0.0, 0.0);
+    for seed in seeds.clone() {
+        let mut s = on(SensorProfile::Realistic);
+        s.seed = seed;
+        let r = run(&s, ControllerKind::Adrc);
+        // The emulator's bias along the run: the same stream sampled at the same 50 Hz
+        // instants as in the stage (its draws depend on the sampling times only).
+        let mut baro = sensors::BaroEmulator::new(cfg, seed);
+        let truth = sensors::TrueKinematics::default();
+        baro.sample(0.0, &truth);
+        let b0 = baro.bias();
+        let mut drift = Vec::new();
+        for k in 1..=4000u32 {
+            let t = f64::from(k) * 0.02;
+            baro.sample(t, &truth);
+            drift.push(baro.bias() - b0);
+        }
+        let drift_at = |t: f64| drift[((t / 0.02).round() as usize).clamp(1, 4000) - 1];
+        let errors = z_errors(&r);
+        let est = rms(errors.iter().map(|e| e.1));
+        let own = rms(errors.iter().map(|e| drift_at(e.0)));
+        let c = ControllerSummary::from_record(&r);
+        eprintln!(
+            "seed {seed}: z estimate RMS {est:.3} m, barometer drift RMS {own:.3} m, \
+             ADRC z tracking RMS {:.3} m",
+            c.z.rms_error
+        );
+        assert!(est < 0.6, "seed {seed}: z estimate RMS {est}");
+        est_sum += est;
+        drift_sum += own;
+        track_sum += c.z.rms_error;
+    }
+    let n = seeds.count() as f64;
+    let (est, own, track) = (est_sum / n, drift_sum / n, track_sum / n);
+    eprintln!(
+        "mean over seeds: z estimate RMS {est:.3} m, drift RMS {own:.3} m, tracking {track:.3} m"
+    );
+    assert!(est < 2.0 * own + 0.03, "{est} against the drift's {own}");
+    assert!(
+        track < est + 0.03,
+        "tracking {track} against the estimate's {est}"
+    );
+    // Without it, the same vehicle's altitude is the GPS's (metres).
+    let mut s = on(SensorProfile::Realistic);
+    s.sensors.barometer = Some(false);
+    let r = run(&s, ControllerKind::Adrc);
+    let est = rms(z_errors(&r).iter().map(|e| e.1));
+    eprintln!("no barometer: z estimate RMS {est:.3} m");
+    assert!(est > 1.0, "{est}");
+}
+
+#[test]
+fn a_lost_barometer_hands_the_vertical_back_to_the_gps() {
+    // The barometer dies at 20 s for the rest of the flight: the fix weight returns to the
+    // unaided one after the timeout, no failsafe, the altitude stays on the GPS's.
+    let mut s = on(SensorProfile::Realistic);
+    s.faults = toml::from_str::<sensors::faults::FaultSchedule>(
+        "[[faults]]\nt = 20.0\ntarget = \"baro\"\nkind = \"intermittent\"\nduration = 100.0\nvalue = 1.0\n",
+    )
+    .expect("schedule")
+    .faults;
+    let r = run(&s, ControllerKind::Adrc);
+    assert!(r.samples.iter().all(|s| !s.failsafe_trigger));
+    let h = r.health.expect("estimator");
+    // 20 s at 50 Hz, and nothing after.
+    assert!(h.baro_accepted > 990 && h.baro_accepted <= 1001, "{h:?}");
+    let late = rms(z_errors(&r).iter().filter(|e| e.0 > 40.0).map(|e| e.1));
+    eprintln!("barometer lost at 20 s: z estimate RMS after 40 s {late:.3} m");
+    assert!(late < 6.0, "{late}");
+}
+
 #[test]
 fn realistic_profile_does_not_diverge_or_saturate() {
     let s = on(SensorProfile::Realistic);
@@ -186,10 +284,12 @@ fn estimator() -> Estimator {
         position_std_h: 0.02,
         position_std_v: 0.02,
         velocity_std: 0.02,
+        position_std_v_aided: 0.02,
     };
     Estimator::new(
         &EstimatorConfig::default(),
         &sheet,
+        None,
         9.81,
         &Vector3::new(0.5, 0.0, 0.866),
         &Vector3::new(0.0, 0.0, -1.0),

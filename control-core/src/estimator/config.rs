@@ -38,6 +38,12 @@ pub struct EstimatorConfig {
     /// constant over the gap): the observer's uncertainty grows by it across the outage
     /// (σ_v = a·gap), so fixes after it pass the gate.
     pub outage_accel_std: f64,
+    /// Barometer samples older than this (s) no longer aid the vertical: GPS fixes get their
+    /// unaided weight back.
+    pub baro_timeout_s: f64,
+    /// The barometer is zeroed on the mean of its first this many samples (0.5 s at 50 Hz:
+    /// its 0.1 m noise averaged to 2 cm), before the vehicle has moved.
+    pub baro_zeroing_samples: u32,
 }
 
 impl Default for EstimatorConfig {
@@ -58,6 +64,8 @@ impl Default for EstimatorConfig {
             spread_max_position_rate: 0.2,
             spread_max_velocity_rate: 3.0,
             outage_accel_std: 3.0,
+            baro_timeout_s: 0.5,
+            baro_zeroing_samples: 25,
         }
     }
 }
@@ -81,6 +89,19 @@ pub struct GpsNoise {
     pub position_std_h: f64,
     pub position_std_v: f64,
     pub velocity_std: f64,
+    /// The vertical position noise to assume when a barometer aids the vertical: the
+    /// receiver's slow error weighted by its correlation time (see `sensors::GpsConfig`).
+    pub position_std_v_aided: f64,
+}
+
+/// A barometer's data sheet: what the observer assumes of it.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BaroNoise {
+    /// White altitude noise (m, 1σ).
+    pub noise_std: f64,
+    /// Bias random walk (m/√s).
+    pub bias_walk: f64,
 }
 
 impl EstimatorConfig {
@@ -90,6 +111,7 @@ impl EstimatorConfig {
             position_std_h: self.gps_position_std_h.unwrap_or(sheet.position_std_h),
             position_std_v: self.gps_position_std_v.unwrap_or(sheet.position_std_v),
             velocity_std: self.gps_velocity_std.unwrap_or(sheet.velocity_std),
+            position_std_v_aided: sheet.position_std_v_aided,
         }
     }
 
@@ -134,6 +156,15 @@ impl EstimatorConfig {
             1e4,
         )?;
         check("outage_accel_std", self.outage_accel_std, 0.0, 1e3)?;
+        check("baro_timeout_s", self.baro_timeout_s, 0.0, 3600.0)?;
+        if !(1..=100_000).contains(&self.baro_zeroing_samples) {
+            return Err(ConfigError::new(
+                "estimator.baro_zeroing_samples",
+                self.baro_zeroing_samples,
+                "out of range",
+                "1 <= baro_zeroing_samples <= 100000",
+            ));
+        }
         Ok(())
     }
 }

@@ -2,10 +2,10 @@
 //! Pure: the caller feeds readings with their stamps and asks for the output.
 
 use super::attitude::AttitudeFilter;
-use super::config::{EstimatorConfig, GpsNoise};
+use super::config::{BaroNoise, EstimatorConfig, GpsNoise};
 use super::gate::{RejectCounts, SampleGate};
-use super::hybrid_observer::{GpsVerdict, HybridObserver, ObserverTuning};
-use super::readings::{GpsReading, ImuReading};
+use super::hybrid_observer::{BaroTuning, BaroVerdict, GpsVerdict, HybridObserver, ObserverTuning};
+use super::readings::{BaroReading, GpsReading, ImuReading};
 use crate::config::ConfigError;
 use crate::controller::Measurement;
 use nalgebra::Vector3;
@@ -24,6 +24,9 @@ pub struct EstimatorHealth {
     pub gps_accepted: u64,
     pub imu_rejected: RejectCounts,
     pub gps_rejected: RejectCounts,
+    /// Barometer samples fused and refused (zero without a barometer).
+    pub baro_accepted: u64,
+    pub baro_rejected: RejectCounts,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -58,10 +61,14 @@ const REOPEN_AFTER_REFUSALS: u32 = 2;
 
 impl Estimator {
     /// Starts level at rest at `position` with heading `yaw` (pre-flight alignment). `gps_sheet`
-    /// is the receiver's data-sheet noise, used where the config gives none.
+    /// is the receiver's data-sheet noise, used where the config gives none; `baro` the
+    /// barometer's, when the vehicle has one (zeroed by its first samples against the
+    /// altitude estimate: the take-off point `position`).
+    #[allow(clippy::too_many_arguments)]
     pub fn new(
         cfg: &EstimatorConfig,
         gps_sheet: &GpsNoise,
+        baro: Option<&BaroNoise>,
         gravity: f64,
         mag_ref_ned: &Vector3<f64>,
         position: &Vector3<f64>,
@@ -80,6 +87,12 @@ impl Estimator {
             max_position_rate: cfg.spread_max_position_rate,
             max_velocity_rate: cfg.spread_max_velocity_rate,
             latency_compensation: cfg.latency_compensation,
+            baro: baro.map(|b| BaroTuning {
+                noise_std: b.noise_std,
+                bias_walk: b.bias_walk,
+                zeroing_samples: cfg.baro_zeroing_samples,
+                gps_position_std_aided: gps.position_std_v_aided.max(gps.position_std_v),
+            }),
         };
         Ok(Self {
             attitude: AttitudeFilter::new(
@@ -183,6 +196,11 @@ impl Estimator {
         {
             return false;
         }
+        let aided = self
+            .observer
+            .last_baro
+            .is_some_and(|b| s.stamp - b <= self.cfg.baro_timeout_s);
+        self.observer.set_baro_aiding(aided);
         let mut verdict = self.observer.correct(s.stamp, &s.position, &s.velocity);
         if let GpsVerdict::Gated(_) = verdict {
             self.gated_in_row = self.gated_in_row.saturating_add(1);
@@ -209,6 +227,26 @@ impl Estimator {
                 false
             }
         }
+    }
+
+    /// Offers one barometer sample; false when rejected (and counted) or without a barometer.
+    pub fn on_baro(&mut self, s: &BaroReading) -> bool {
+        if !self.gate.accept_baro(s) {
+            return false;
+        }
+        match self.observer.correct_baro(s.stamp, s.altitude) {
+            BaroVerdict::Accepted => true,
+            BaroVerdict::Gated(_) => {
+                self.gate.baro_rejected.innovation += 1;
+                false
+            }
+            BaroVerdict::NotConfigured => false,
+        }
+    }
+
+    /// The barometer's estimated bias (m, down axis), for reports.
+    pub fn baro_offset(&self) -> f64 {
+        self.observer.baro_offset()
     }
 
     /// Carries the estimate across an IMU outage of `gap` seconds that the caller bridged
@@ -249,6 +287,8 @@ impl Estimator {
                 gps_accepted: self.observer.accepted,
                 imu_rejected: self.gate.imu_rejected,
                 gps_rejected: self.gate.gps_rejected,
+                baro_accepted: self.observer.baro_accepted,
+                baro_rejected: self.gate.baro_rejected,
             },
             gyro_bias: *self.attitude.gyro_bias(),
             accel_bias_ned: self.observer.bias(),

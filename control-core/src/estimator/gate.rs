@@ -1,7 +1,7 @@
 //! Validation of incoming sensor samples: non-finite values, values outside the sensor's
 //! physical range, non-monotonic and duplicate stamps are rejected and counted.
 
-use super::readings::{GpsReading, ImuReading};
+use super::readings::{BaroReading, GpsReading, ImuReading};
 use nalgebra::Vector3;
 use serde::Serialize;
 
@@ -24,6 +24,10 @@ pub struct RejectCounts {
 /// Consecutive bit-identical IMU samples after which the repeat is rejected as frozen: the
 /// first repeat of the previous sample is already rejected (real noise never repeats).
 pub const FROZEN_AFTER_REPEATS: u32 = 1;
+/// Consecutive repeats of a barometer's value before it is rejected as stuck: its output is
+/// quantized close to its noise (0.084 m against 0.1 m), so a repeat is common (about one
+/// pair in three); twenty in a row (0.4 s at 50 Hz) happen by chance about once in 10¹⁰.
+pub const BARO_FROZEN_AFTER_REPEATS: u32 = 20;
 /// IMU samples at the range limit before they are rejected as saturated: the first one.
 pub const SATURATED_AFTER_SAMPLES: u32 = 1;
 
@@ -61,6 +65,8 @@ pub struct Limits {
     pub mag: f64,
     pub position: f64,
     pub velocity: f64,
+    /// Barometric altitude (m): beyond it the sample is garbage.
+    pub altitude: f64,
     /// Measurement ranges (±) of the gyro (rad/s) and accelerometer (m/s²), and the margin
     /// below them that still counts as "at the limit" (quantization rounds the clipped value).
     pub gyro_range: f64,
@@ -76,6 +82,7 @@ impl Default for Limits {
             mag: 100.0,
             position: 1e5,
             velocity: 150.0,
+            altitude: 1e4,
             // MPU-6050 at ±2000 °/s and ±4 g.
             gyro_range: 2000f64.to_radians(),
             accel_range: 4.0 * 9.80665,
@@ -91,8 +98,11 @@ pub struct SampleGate {
     last_gps: Option<f64>,
     last_imu_values: Option<(Vector3<f64>, Vector3<f64>)>,
     last_gps_values: Option<(Vector3<f64>, Vector3<f64>)>,
+    last_baro: Option<(f64, f64)>,
+    baro_repeats: u32,
     pub imu_rejected: RejectCounts,
     pub gps_rejected: RejectCounts,
+    pub baro_rejected: RejectCounts,
 }
 
 fn finite3(v: &nalgebra::Vector3<f64>) -> bool {
@@ -180,6 +190,33 @@ impl SampleGate {
     }
 }
 
+impl SampleGate {
+    /// A barometer sample: finite, in range, in stamp order, and not stuck (its value repeated
+    /// more than [`BARO_FROZEN_AFTER_REPEATS`] times in a row).
+    pub fn accept_baro(&mut self, s: &BaroReading) -> bool {
+        let c = &mut self.baro_rejected;
+        if !(s.stamp.is_finite() && s.altitude.is_finite()) {
+            c.non_finite += 1;
+            return false;
+        }
+        if s.altitude.abs() > self.limits.altitude {
+            c.out_of_range += 1;
+            return false;
+        }
+        if !stamp_order(self.last_baro.map(|b| b.0), s.stamp, c) {
+            return false;
+        }
+        let repeat = self.last_baro.is_some_and(|b| b.1 == s.altitude);
+        self.baro_repeats = if repeat { self.baro_repeats + 1 } else { 0 };
+        self.last_baro = Some((s.stamp, s.altitude));
+        if self.baro_repeats >= BARO_FROZEN_AFTER_REPEATS {
+            c.frozen += 1;
+            return false;
+        }
+        true
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -253,5 +290,35 @@ mod tests {
         assert!(g.accept_gps(&fix, 0.2, 0.0));
         assert!(!g.accept_gps(&GpsReading { stamp: 0.15, ..fix }, 0.2, 0.0));
         assert_eq!(g.gps_rejected.frozen, 1);
+    }
+
+    #[test]
+    fn baro_samples_are_screened() {
+        let mut g = SampleGate::default();
+        let b = |stamp: f64, altitude: f64| BaroReading { stamp, altitude };
+        assert!(g.accept_baro(&b(0.02, 1.0)));
+        assert!(!g.accept_baro(&b(0.04, f64::NAN)));
+        assert!(!g.accept_baro(&b(0.04, 2e4)));
+        assert!(!g.accept_baro(&b(0.02, 1.1)));
+        assert!(!g.accept_baro(&b(0.01, 1.1)));
+        // Repeats are normal (quantization) until too many in a row.
+        let mut t = 0.04;
+        for _ in 0..BARO_FROZEN_AFTER_REPEATS - 1 {
+            assert!(g.accept_baro(&b(t, 1.0)));
+            t += 0.02;
+        }
+        assert!(!g.accept_baro(&b(t, 1.0)));
+        assert!(g.accept_baro(&b(t + 0.02, 1.05)));
+        let c = g.baro_rejected;
+        assert_eq!(
+            (
+                c.non_finite,
+                c.out_of_range,
+                c.duplicate,
+                c.non_monotonic,
+                c.frozen
+            ),
+            (1, 1, 1, 1, 1)
+        );
     }
 }

@@ -1,6 +1,14 @@
 //! Hybrid position/velocity observer: strap-down propagation of the IMU's NED acceleration at
 //! the IMU rate, and a Kalman correction whenever a GPS sample arrives, for random
-//! inter-sample times. Per axis the state is [p, v, b] (b: NED acceleration bias).
+//! inter-sample times. Per axis the state is [p, v, b, c] (b: NED acceleration bias; c: the
+//! offset of the axis's relative reference, the barometer's bias on z; unused, and exactly
+//! zero with zero variance, on x and y and without a barometer).
+//!
+//! Barometer: a scalar correction of z with H = [1, 0, 0, 1] (it reads p + c) at the time of
+//! the newest state; its own latency (a conversion, milliseconds) is below one IMU period. A
+//! consumer GPS's vertical error is a slow Gauss–Markov process: fused as white noise of its
+//! total σ it would drag the barometer's relative altitude along with it, so with a barometer
+//! the vertical fix is weighted as what it is over a flight (`gps_position_std_aided`).
 //!
 //! Latency: a GPS sample is compared with the estimate at its time of validity, taken from a
 //! ring buffer of past states; the correction is then carried forward to now through the
@@ -10,13 +18,13 @@
 //! pending correction that decays with a time constant and a rate limit, so the estimate the
 //! controller sees moves smoothly.
 
-use nalgebra::{Matrix2, Matrix3, Matrix3x2, Vector2, Vector3};
+use nalgebra::{Matrix2, Matrix2x4, Matrix4, Matrix4x2, Vector2, Vector3, Vector4};
 
 #[derive(Debug, Clone, Copy, Default)]
 struct Entry {
     t: f64,
-    x: [Vector3<f64>; 3],
-    p: [Matrix3<f64>; 3],
+    x: [Vector4<f64>; 3],
+    p: [Matrix4<f64>; 3],
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -31,6 +39,21 @@ pub struct ObserverTuning {
     pub max_position_rate: f64,
     pub max_velocity_rate: f64,
     pub latency_compensation: bool,
+    /// The barometer, when one is fused.
+    pub baro: Option<BaroTuning>,
+}
+
+/// What the observer assumes of the barometer.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BaroTuning {
+    /// White altitude noise (m, 1σ).
+    pub noise_std: f64,
+    /// Random walk of its bias (m/√s).
+    pub bias_walk: f64,
+    /// Samples it is zeroed on (their mean offset from the altitude estimate).
+    pub zeroing_samples: u32,
+    /// The GPS vertical position noise to assume while the barometer is fresh (m, 1σ).
+    pub gps_position_std_aided: f64,
 }
 
 /// Outcome of offering a GPS sample.
@@ -43,6 +66,16 @@ pub enum GpsVerdict {
     TooOld,
 }
 
+/// Outcome of offering a barometer sample.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum BaroVerdict {
+    Accepted,
+    /// Innovation beyond the gate (normalized value).
+    Gated(f64),
+    /// No barometer in the tuning.
+    NotConfigured,
+}
+
 /// History length: 1 s at 100 Hz, 0.5 s at 1 kHz... sized for ≥ 250 ms of latency at 1 kHz.
 pub const HISTORY: usize = 512;
 
@@ -50,8 +83,8 @@ pub const HISTORY: usize = 512;
 pub struct HybridObserver {
     tune: ObserverTuning,
     t: f64,
-    x: [Vector3<f64>; 3],
-    p: [Matrix3<f64>; 3],
+    x: [Vector4<f64>; 3],
+    p: [Matrix4<f64>; 3],
     history: Vec<Entry>,
     head: usize,
     len: usize,
@@ -63,23 +96,61 @@ pub struct HybridObserver {
     /// Position innovation of the last accepted sample (m).
     pub last_innovation: Vector3<f64>,
     pub accepted: u64,
+    /// Barometer samples accepted, and the stamp of the newest.
+    pub baro_accepted: u64,
+    pub last_baro: Option<f64>,
+    /// Whether GPS fixes are weighted as aided by the barometer (it is fresh).
+    aided: bool,
 }
 
-fn transition(h: f64) -> Matrix3<f64> {
-    Matrix3::new(1.0, h, -0.5 * h * h, 0.0, 1.0, -h, 0.0, 0.0, 1.0)
+/// Index of the offset state c in an axis's state.
+const C: usize = 3;
+
+fn transition(h: f64) -> Matrix4<f64> {
+    Matrix4::new(
+        1.0,
+        h,
+        -0.5 * h * h,
+        0.0,
+        0.0,
+        1.0,
+        -h,
+        0.0,
+        0.0,
+        0.0,
+        1.0,
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        1.0,
+    )
+}
+
+/// The process noise of an IMU outage of `g` s with an unseen acceleration of variance `a2`.
+fn outage_noise(g: f64, a2: f64) -> Matrix4<f64> {
+    let g = g.max(0.0);
+    let mut q = Matrix4::zeros();
+    q[(0, 0)] = g.powi(4) / 4.0;
+    q[(0, 1)] = g.powi(3) / 2.0;
+    q[(1, 0)] = g.powi(3) / 2.0;
+    q[(1, 1)] = g * g;
+    q * a2
 }
 
 impl HybridObserver {
     /// Starts at rest at `position` (a pre-flight fix) with the given initial uncertainty.
     pub fn new(tune: ObserverTuning, t0: f64, position: &Vector3<f64>) -> Self {
+        // c is set when the barometer is zeroed (its first sample).
         let p0 = |i: usize| {
-            Matrix3::from_diagonal(&Vector3::new(
+            Matrix4::from_diagonal(&Vector4::new(
                 tune.gps_position_std[i].powi(2),
                 0.05f64.powi(2),
                 0.1f64.powi(2),
+                0.0,
             ))
         };
-        let x = [0, 1, 2].map(|i| Vector3::new(position[i], 0.0, 0.0));
+        let x = [0, 1, 2].map(|i| Vector4::new(position[i], 0.0, 0.0, 0.0));
         let mut s = Self {
             tune,
             t: t0,
@@ -94,6 +165,9 @@ impl HybridObserver {
             last_fix: None,
             last_innovation: Vector3::zeros(),
             accepted: 0,
+            baro_accepted: 0,
+            last_baro: None,
+            aided: false,
         };
         s.remember();
         s
@@ -119,6 +193,11 @@ impl HybridObserver {
     /// Bias-corrected NED acceleration of the last propagation.
     pub fn acceleration(&self) -> Vector3<f64> {
         self.last_accel - self.bias()
+    }
+
+    /// The barometer's estimated bias (m, on the down axis: it reads p + c).
+    pub fn baro_offset(&self) -> f64 {
+        self.x[2][C]
     }
 
     /// Position standard deviation per axis (m).
@@ -157,20 +236,7 @@ impl HybridObserver {
     /// a latency-compensated fix is judged against the state at its stamp.
     pub fn widen(&mut self, gap: f64, accel_std: f64) {
         let a2 = accel_std * accel_std;
-        let q = |g: f64| {
-            let g = g.max(0.0);
-            Matrix3::new(
-                g.powi(4) / 4.0,
-                g.powi(3) / 2.0,
-                0.0,
-                g.powi(3) / 2.0,
-                g * g,
-                0.0,
-                0.0,
-                0.0,
-                0.0,
-            ) * a2
-        };
+        let q = |g: f64| outage_noise(g, a2);
         let start = self.t - gap.max(0.0);
         let now = q(gap);
         for i in 0..3 {
@@ -198,12 +264,13 @@ impl HybridObserver {
     pub fn restart(&mut self, t: f64, position: &Vector3<f64>, velocity: &Vector3<f64>) {
         self.t = t;
         for i in 0..3 {
-            let pbb = self.p[i][(2, 2)];
-            self.x[i] = Vector3::new(position[i], velocity[i], self.x[i][2]);
-            self.p[i] = Matrix3::from_diagonal(&Vector3::new(
-                self.tune.gps_position_std[i].powi(2),
+            let (pbb, pcc) = (self.p[i][(2, 2)], self.p[i][(C, C)]);
+            self.x[i] = Vector4::new(position[i], velocity[i], self.x[i][2], self.x[i][C]);
+            self.p[i] = Matrix4::from_diagonal(&Vector4::new(
+                self.gps_position_std(i).powi(2),
                 self.tune.gps_velocity_std.powi(2),
                 pbb,
+                pcc,
             ));
         }
         self.head = 0;
@@ -214,6 +281,89 @@ impl HybridObserver {
         self.last_innovation = Vector3::zeros();
         self.accepted += 1;
         self.remember();
+    }
+
+    /// The GPS position noise assumed on axis `i` now.
+    fn gps_position_std(&self, i: usize) -> f64 {
+        match (i, self.tune.baro) {
+            (2, Some(b)) if self.aided => b.gps_position_std_aided,
+            _ => self.tune.gps_position_std[i],
+        }
+    }
+
+    /// Whether GPS fixes are weighted as aided by a fresh barometer (the caller judges
+    /// freshness: a lost barometer leaves the vertical to the GPS alone).
+    pub fn set_baro_aiding(&mut self, aided: bool) {
+        self.aided = aided && self.tune.baro.is_some();
+    }
+
+    /// Offers a barometer altitude (m, up) valid at `stamp`; applied to the newest state.
+    ///
+    /// The first `zeroing_samples` zero the barometer against the estimated altitude (the
+    /// take-off point, as a flight stack zeroes its barometer on the ground): their mean
+    /// offset is its bias, known to its noise over their number, and from then on it measures
+    /// altitude relative to there. Taking the offset as an unknown state instead would let
+    /// its first sample split the power-up bias (metres) between the offset and the altitude
+    /// by their prior variances.
+    pub fn correct_baro(&mut self, stamp: f64, altitude: f64) -> BaroVerdict {
+        let Some(b) = self.tune.baro else {
+            return BaroVerdict::NotConfigured;
+        };
+        if !altitude.is_finite() {
+            return BaroVerdict::Gated(f64::INFINITY);
+        }
+        let zeroing = u64::from(b.zeroing_samples.max(1));
+        if self.baro_accepted < zeroing {
+            // Running mean of the offset −altitude − p̂ (the estimate's own motion removed).
+            let n = self.baro_accepted as f64;
+            let offset = -altitude - self.position()[2];
+            self.x[2][C] = (self.x[2][C] * n + offset) / (n + 1.0);
+            for k in 0..4 {
+                self.p[2][(C, k)] = 0.0;
+                self.p[2][(k, C)] = 0.0;
+            }
+            self.p[2][(C, C)] = b.noise_std.powi(2) / (n + 1.0);
+            self.keep_newest();
+            self.baro_accepted += 1;
+            // Aiding starts once it is zeroed.
+            self.last_baro = (self.baro_accepted == zeroing).then_some(stamp);
+            return BaroVerdict::Accepted;
+        }
+        let (x, p) = (self.x[2], self.p[2]);
+        // It reads the down position plus its bias: −altitude = p + c.
+        let y = -altitude - (x[0] + x[C]);
+        let s = p[(0, 0)] + p[(0, C)] + p[(C, 0)] + p[(C, C)] + b.noise_std.powi(2);
+        if s.is_nan() || s <= 0.0 {
+            return BaroVerdict::Gated(f64::INFINITY);
+        }
+        let z = y.abs() / s.sqrt();
+        if z > self.tune.gate_sigma {
+            return BaroVerdict::Gated(z);
+        }
+        let ph = p.column(0) + p.column(C);
+        let k = ph / s;
+        let dx = k * y;
+        self.x[2] += dx;
+        self.p[2] -= k * ph.transpose();
+        self.p[2] = (self.p[2] + self.p[2].transpose()) * 0.5;
+        self.pending_p[2] += dx[0];
+        self.pending_v[2] += dx[1];
+        self.keep_newest();
+        self.baro_accepted += 1;
+        self.last_baro = Some(stamp);
+        BaroVerdict::Accepted
+    }
+
+    /// The newest buffered state is the current one: keep it so after a correction at the
+    /// current time (a later latency-compensated fix is judged against it).
+    fn keep_newest(&mut self) {
+        if self.len > 0 {
+            let idx = (self.head + self.len - 1) % HISTORY;
+            if self.history[idx].t == self.t {
+                self.history[idx].x = self.x;
+                self.history[idx].p = self.p;
+            }
+        }
     }
 
     /// Oldest stamp a GPS sample may carry.
@@ -231,23 +381,21 @@ impl HybridObserver {
         self.t = t;
         self.last_accel = *accel_ned;
         let f = transition(h);
-        let g = Vector3::new(0.5 * h * h, h, 0.0);
+        let g = Vector4::new(0.5 * h * h, h, 0.0, 0.0);
         let n2 = self.tune.accel_noise_density.powi(2);
-        let mut q = Matrix3::new(
-            h * h * h / 3.0,
-            h * h / 2.0,
-            0.0,
-            h * h / 2.0,
-            h,
-            0.0,
-            0.0,
-            0.0,
-            0.0,
-        ) * n2;
+        let mut q = Matrix4::zeros();
+        q[(0, 0)] = h * h * h / 3.0 * n2;
+        q[(0, 1)] = h * h / 2.0 * n2;
+        q[(1, 0)] = h * h / 2.0 * n2;
+        q[(1, 1)] = h * n2;
         q[(2, 2)] = self.tune.accel_bias_walk.powi(2) * h;
+        let qc = self.tune.baro.map_or(0.0, |b| b.bias_walk.powi(2) * h);
         for i in 0..3 {
             self.x[i] = f * self.x[i] + g * accel_ned[i];
             self.p[i] = f * self.p[i] * f.transpose() + q;
+            if i == 2 {
+                self.p[i][(C, C)] += qc;
+            }
         }
         self.spread(h);
         self.remember();
@@ -300,14 +448,14 @@ impl HybridObserver {
         let fg = transition(gap);
         let r = |i: usize| {
             Matrix2::from_diagonal(&Vector2::new(
-                self.tune.gps_position_std[i].powi(2),
+                self.gps_position_std(i).powi(2),
                 self.tune.gps_velocity_std.powi(2),
             ))
         };
-        let mut gains = [Matrix3x2::zeros(); 3];
+        let mut gains = [Matrix4x2::zeros(); 3];
         let mut innov = [Vector2::zeros(); 3];
         let mut worst = 0.0f64;
-        let mut pv = [Matrix3::zeros(); 3];
+        let mut pv = [Matrix4::zeros(); 3];
         for i in 0..3 {
             let x = fg * base.x[i];
             let p = fg * base.p[i] * fg.transpose();
@@ -319,7 +467,7 @@ impl HybridObserver {
             let Some(s_inv) = s.try_inverse() else {
                 return GpsVerdict::Gated(f64::INFINITY);
             };
-            gains[i] = p.fixed_view::<3, 2>(0, 0).into_owned() * s_inv;
+            gains[i] = p.fixed_view::<4, 2>(0, 0).into_owned() * s_inv;
             innov[i] = y;
             pv[i] = p;
         }
@@ -330,7 +478,7 @@ impl HybridObserver {
             let k = gains[i];
             let dx = k * innov[i];
             // K H P: H picks the first two rows of P.
-            let khp = k * pv[i].fixed_view::<2, 3>(0, 0).into_owned();
+            let khp = k * Matrix2x4::from(pv[i].fixed_view::<2, 4>(0, 0));
             // From the stamp to the newest state; backwards (the exact inverse transition)
             // when the fix is newer than it (it arrived before the IMU sample of its instant):
             // applying the stamp's update unmapped to the older, smaller covariance drove P
@@ -375,6 +523,7 @@ mod tests {
             max_position_rate: 0.3,
             max_velocity_rate: 3.0,
             latency_compensation: true,
+            baro: None,
         }
     }
 
@@ -424,6 +573,7 @@ mod widen_tests {
             max_position_rate: 0.2,
             max_velocity_rate: 3.0,
             latency_compensation: true,
+            baro: None,
         }
     }
 

@@ -1,4 +1,4 @@
-//! State estimation from the IMU and GPS: an attitude filter (gyro integration corrected by the
+//! State estimation from the IMU, GPS and (optionally) a barometer: an attitude filter (gyro integration corrected by the
 //! accelerometer and the magnetometer, with gyro-bias estimation) and the hybrid observer for
 //! position and velocity (strap-down propagation at the IMU rate, continuous corrections when
 //! a GPS sample arrives, latency compensation). Samples that fail validation are rejected and
@@ -16,4 +16,4 @@ pub use config::EstimatorConfig;
 pub use fusion::{Estimator, EstimatorHealth, EstimatorOutput};
 pub use gate::{RejectCounts, SampleGate};
 pub use hybrid_observer::HybridObserver;
-pub use readings::{GpsReading, ImuReading};
+pub use readings::{BaroReading, GpsReading, ImuReading};

@@ -21,3 +21,11 @@ pub struct GpsReading {
     pub position: Vector3<f64>,
     pub velocity: Vector3<f64>,
 }
+
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct BaroReading {
+    /// Time of validity (s).
+    pub stamp: f64,
+    /// Pressure altitude (m, up), with the sensor's bias: relative, not absolute, altitude.
+    pub altitude: f64,
+}

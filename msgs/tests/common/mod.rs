@@ -40,6 +40,13 @@ pub fn gps(seq: u64) -> GpsSample {
     }
 }
 
+pub fn baro(seq: u64) -> BaroSample {
+    BaroSample {
+        header: hdr(seq),
+        altitude_m: 12.5,
+    }
+}
+
 pub fn motor(seq: u64) -> MotorCommand {
     MotorCommand {
         header: hdr(seq),

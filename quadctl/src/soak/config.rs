@@ -228,6 +228,8 @@ pub fn expected_reaction(f: &Fault, l: &ReactionLimits) -> Reaction {
         (Target::Gps, FaultKind::Delayed) => Reaction::FailsafeWithin(gps_lost + f.value),
         (Target::Gps, FaultKind::Intermittent) => Reaction::Allowed,
         (Target::Imu, _) => Reaction::FailsafeWithin(imu_lost),
+        // The vertical falls back to the GPS alone.
+        (Target::Baro, _) => Reaction::NoFailsafe,
         // Process faults: the real-time soak.
         _ => Reaction::FailsafeWithin(imu_lost),
     }

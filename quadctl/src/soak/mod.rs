@@ -119,7 +119,7 @@ fn expect_sensor_fault_reactions(
     use sensors::faults::Target;
     for f in faults
         .iter()
-        .filter(|f| matches!(f.target, Target::Gps | Target::Imu))
+        .filter(|f| matches!(f.target, Target::Gps | Target::Imu | Target::Baro))
     {
         let expectation = match expected_reaction(f, limits) {
             Reaction::FailsafeWithin(d) => monitor::Expectation::FailsafeBy(f.t + d),
