@@ -178,9 +178,10 @@ pub fn measure(
     let mut per_pass = 0;
     for _ in 0..cfg.passes.max(1) {
         for k in kinds {
-            let h = match k {
-                ControllerKind::Adrc => &mut adrc,
-                ControllerKind::Fl => &mut fl,
+            let h = if k == ControllerKind::Adrc {
+                &mut adrc
+            } else {
+                &mut fl
             };
             let (n, div) = pass(&scenario, k, cfg.pass_s, Some(h), Some(&mut plant))?;
             per_pass = per_pass.max(n);

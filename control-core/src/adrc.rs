@@ -1,6 +1,8 @@
 //! The paper's robust law (11): feedback linearization with b(x) and the output derivatives
 //! estimated online by four linear ESOs (3 × order 5, 1 × order 3) from the measured position
-//! and yaw only. The ESOs are fed the *commanded* Δ(x)τ.
+//! and yaw only. The ESOs are fed the *commanded* Δ(x)τ (the paper's design), or, with
+//! `eso_motor_tau_s`, what first-order motors of that time constant make of it: a lagging
+//! rotor otherwise shows up in the ESO as a disturbance it cancels a lag too late.
 
 use crate::config::{ConfigError, Design, EsoDesign};
 use crate::controller::{
@@ -16,6 +18,40 @@ pub struct AdrcController {
     core: FlCore,
     position: PositionEsos,
     yaw_eso: LinearEso<3>,
+    input: MotorInputModel,
+}
+
+/// The ESOs' input through first-order motors, exactly discretized for a command held over
+/// the period: the state s follows the command v with e^{−T/τ} per period, and the ESO gets
+/// the period's mean v + (s − v)·(τ/T)(1 − e^{−T/τ}).
+#[derive(Debug, Clone, Copy)]
+struct MotorInputModel {
+    decay: f64,
+    mean: f64,
+    state: Vector4<f64>,
+}
+
+impl MotorInputModel {
+    fn new(tau: f64, period: f64) -> Self {
+        let (decay, mean) = if tau > 0.0 {
+            let a = (-period / tau).exp();
+            (a, tau / period * (1.0 - a))
+        } else {
+            (0.0, 0.0)
+        };
+        Self {
+            decay,
+            mean,
+            state: Vector4::zeros(),
+        }
+    }
+
+    /// The input the ESOs see over the coming period for the command `v`.
+    fn apply(&mut self, v: &Vector4<f64>) -> Vector4<f64> {
+        let gap = self.state - v;
+        self.state = v + gap * self.decay;
+        v + gap * self.mean
+    }
 }
 
 /// The position channel observers of the chosen design. Stored inline (not boxed): the
@@ -56,6 +92,7 @@ impl AdrcController {
             core: FlCore::new(design)?,
             position,
             yaw_eso,
+            input: MotorInputModel::new(design.eso_motor_tau_s, design.period),
         })
     }
 
@@ -91,6 +128,7 @@ impl Controller for AdrcController {
             }
         }
         self.yaw_eso.reset(m.euler[2]);
+        self.input.state = Vector4::zeros();
     }
 
     fn restart_in_flight(&mut self, m: &Measurement) {
@@ -109,6 +147,7 @@ impl Controller for AdrcController {
         }
         let psi_rate = crate::controller::yaw_rate(&m.euler, &m.rates);
         self.yaw_eso.reset_with(&[m.euler[2], psi_rate]);
+        self.input.state = Vector4::zeros();
     }
 
     fn step(&mut self, input: &ControlInput) -> ControlOutput {
@@ -142,7 +181,8 @@ impl Controller for AdrcController {
         b_hat[3] = z[2];
         let out = self.core.apply(&y, &b_hat, &m.euler, &input.setpoint);
         let att = FlCore::solve_attitude(&m.euler);
-        let v = model::delta_matrix(self.core.params(), &att, out.zeta) * out.tau;
+        let commanded = model::delta_matrix(self.core.params(), &att, out.zeta) * out.tau;
+        let v = self.input.apply(&commanded);
         match &mut self.position {
             PositionEsos::Paper(e) => e.iter_mut().zip(v.iter()).for_each(|(e, v)| e.predict(*v)),
             PositionEsos::Accel(e) => e.iter_mut().zip(v.iter()).for_each(|(e, v)| e.predict(*v)),

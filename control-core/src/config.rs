@@ -58,6 +58,11 @@ pub struct ControllerConfig {
     /// Scales every ESO pole (bandwidth), 1 = the paper's design.
     #[serde(default = "one")]
     pub eso_bandwidth_scale: f64,
+    /// Time constant (s) of the motors as the ESOs model their input: they are fed the
+    /// first-order lag of the commanded Δ(x)τ, i.e. what the rotors actually deliver, instead
+    /// of the command. 0 = the command (the paper's design).
+    #[serde(default)]
+    pub eso_motor_tau_s: f64,
     /// Position LD poles, eig(A) of eq. (28) (5).
     pub ld_position_poles: Vec<Pole>,
     /// Yaw ND poles (3).
@@ -68,6 +73,12 @@ pub struct ControllerConfig {
     /// ND linear-zone half width δ (eq. (26)).
     #[serde(default = "default_delta")]
     pub nd_delta: f64,
+    /// The PX4-style cascade's parameters (`[controller.cascade]`, PX4's names and defaults).
+    #[serde(default)]
+    pub cascade: crate::cascade::CascadeConfig,
+    /// The INDI baseline's tuning (`[controller.indi]`).
+    #[serde(default)]
+    pub indi: crate::indi::IndiConfig,
 }
 
 /// A validated controller design: poles as complex numbers and the gains derived from them.
@@ -86,10 +97,14 @@ pub struct Design {
     pub eso_yaw_poles: Vec<Complex<f64>>,
     pub eso_design: EsoDesign,
     pub eso_accel_poles: Vec<Complex<f64>>,
+    pub eso_motor_tau_s: f64,
     pub ld_position_poles: Vec<Complex<f64>>,
     pub nd_yaw_poles: Vec<Complex<f64>>,
     pub nd_alpha: f64,
     pub nd_delta: f64,
+    /// The cascade's gains in this vehicle's units.
+    pub cascade: crate::cascade::CascadeGains,
+    pub indi: crate::indi::IndiConfig,
 }
 
 fn pole_list(
@@ -145,6 +160,7 @@ impl ControllerConfig {
             eso_design: EsoDesign::Auto,
             eso_accel_poles: default_accel_poles(),
             eso_bandwidth_scale: 1.0,
+            eso_motor_tau_s: 0.0,
             ld_position_poles: vec![
                 r(-1.0),
                 r(-5.0),
@@ -155,6 +171,8 @@ impl ControllerConfig {
             nd_yaw_poles: vec![r(-1.0), r(-5.0), r(-10.0)],
             nd_alpha: 1.0,
             nd_delta: 0.1,
+            cascade: crate::cascade::CascadeConfig::default(),
+            indi: crate::indi::IndiConfig::default(),
         }
     }
 
@@ -167,6 +185,15 @@ impl ControllerConfig {
             100.0,
         )?;
         positive(&format!("{section}.nd_alpha"), self.nd_alpha, 10.0)?;
+        let tau = self.eso_motor_tau_s;
+        if !(tau.is_finite() && (0.0..=1.0).contains(&tau)) {
+            return Err(ConfigError::new(
+                format!("{section}.eso_motor_tau_s"),
+                tau,
+                "out of range",
+                "0 <= eso_motor_tau_s <= 1 s (0 = the commanded input)",
+            ));
+        }
         positive(&format!("{section}.nd_delta"), self.nd_delta, 1e6)?;
         let position_poles = pole_list(section, "position_poles", &self.position_poles, 4)?;
         let yaw_poles = pole_list(section, "yaw_poles", &self.yaw_poles, 2)?;
@@ -201,10 +228,16 @@ impl ControllerConfig {
             eso_yaw_poles,
             eso_design: self.eso_design,
             eso_accel_poles,
+            eso_motor_tau_s: self.eso_motor_tau_s,
             ld_position_poles,
             nd_yaw_poles,
             nd_alpha: self.nd_alpha,
             nd_delta: self.nd_delta,
+            cascade: self.cascade.gains(params)?,
+            indi: {
+                self.indi.validate(self.rate_hz)?;
+                self.indi
+            },
         })
     }
 }

@@ -54,16 +54,27 @@ pub struct ControlOutput {
 pub enum ControllerKind {
     Adrc,
     Fl,
+    /// PX4-style cascade (position P → velocity PID → attitude P → rate PID).
+    Cascade,
+    /// Incremental nonlinear dynamic inversion (Smeur et al. 2016, Tal & Karaman 2018).
+    Indi,
 }
 
 impl ControllerKind {
     /// Every kind, in the order reports list them.
-    pub const ALL: [ControllerKind; 2] = [ControllerKind::Adrc, ControllerKind::Fl];
+    pub const ALL: [ControllerKind; 4] = [
+        ControllerKind::Adrc,
+        ControllerKind::Fl,
+        ControllerKind::Cascade,
+        ControllerKind::Indi,
+    ];
 
     pub fn name(self) -> &'static str {
         match self {
             ControllerKind::Adrc => "adrc",
             ControllerKind::Fl => "fl",
+            ControllerKind::Cascade => "cascade",
+            ControllerKind::Indi => "indi",
         }
     }
 
@@ -78,6 +89,8 @@ impl ControllerKind {
         Ok(match self {
             ControllerKind::Adrc => Box::new(crate::AdrcController::new(design)?),
             ControllerKind::Fl => Box::new(crate::FlController::new(design)?),
+            ControllerKind::Cascade => Box::new(crate::CascadeController::new(design)?),
+            ControllerKind::Indi => Box::new(crate::IndiController::new(design)?),
         })
     }
 }
@@ -149,10 +162,7 @@ impl FlCore {
 
     /// Bumpless restart: the references start on the measured output, moving with it.
     pub fn restart_from(&mut self, m: &Measurement) {
-        let p = [m.position[0], m.position[1], m.position[2]];
-        let v = [m.velocity[0], m.velocity[1], m.velocity[2]];
-        self.shaper
-            .reset_moving(&p, &v, m.euler[2], yaw_rate(&m.euler, &m.rates));
+        self.shaper.reset_on(m);
         self.thrust.reset(self.design.params.hover_thrust());
     }
 

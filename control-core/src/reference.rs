@@ -55,6 +55,18 @@ impl ReferenceShaper {
         self.yaw.reset(y0[3]);
     }
 
+    /// Starts on the measured output and its rates (a bumpless restart in flight).
+    pub fn reset_on(&mut self, m: &crate::controller::Measurement) {
+        let p = [m.position[0], m.position[1], m.position[2]];
+        let v = [m.velocity[0], m.velocity[1], m.velocity[2]];
+        self.reset_moving(
+            &p,
+            &v,
+            m.euler[2],
+            crate::controller::yaw_rate(&m.euler, &m.rates),
+        );
+    }
+
     /// Starts on a moving output: position and velocity per axis, yaw and yaw rate.
     pub fn reset_moving(&mut self, p: &[f64; 3], v: &[f64; 3], psi: f64, psi_rate: f64) {
         for i in 0..3 {

@@ -29,6 +29,29 @@ impl ConfigError {
         }
     }
 }
+/// `v` within `lo < v <= hi` (`lo_open`) or `lo <= v <= hi`, else refused naming `field`: the
+/// one range check of every section.
+pub fn check_range(
+    field: &str,
+    v: f64,
+    lo: f64,
+    hi: f64,
+    lo_open: bool,
+) -> Result<(), ConfigError> {
+    let ok = v.is_finite() && (if lo_open { v > lo } else { v >= lo }) && v <= hi;
+    if ok {
+        Ok(())
+    } else {
+        let op = if lo_open { "<" } else { "<=" };
+        Err(ConfigError::new(
+            field,
+            v,
+            "out of range",
+            format!("{lo} {op} {field} <= {hi}"),
+        ))
+    }
+}
+
 /// The plant step every process and lockstep integrate with: `0 < step_s <= 0.1` s.
 pub fn check_plant_step(step_s: f64) -> Result<(), ConfigError> {
     if step_s.is_finite() && step_s > 0.0 && step_s <= 0.1 {

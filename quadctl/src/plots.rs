@@ -35,6 +35,8 @@ const FONT: &str = "sans-serif";
 
 const ADRC_COLOR: RGBColor = RGBColor(31, 119, 180);
 const FL_COLOR: RGBColor = RGBColor(214, 39, 40);
+const CASCADE_COLOR: RGBColor = RGBColor(44, 160, 44);
+const INDI_COLOR: RGBColor = RGBColor(148, 103, 189);
 const SETPOINT_COLOR: RGBColor = RGBColor(110, 110, 110);
 const TRUE_COLOR: RGBColor = RGBColor(230, 120, 0);
 const GUIDE_COLOR: RGBColor = RGBColor(60, 60, 60);
@@ -316,6 +318,8 @@ fn color(kind: ControllerKind) -> RGBColor {
     match kind {
         ControllerKind::Adrc => ADRC_COLOR,
         ControllerKind::Fl => FL_COLOR,
+        ControllerKind::Cascade => CASCADE_COLOR,
+        ControllerKind::Indi => INDI_COLOR,
     }
 }
 
@@ -403,6 +407,10 @@ fn disturbance_panel(r: &RunRecord, axis: usize) -> Panel {
     let used = match r.kind {
         ControllerKind::Adrc => "ESO estimate",
         ControllerKind::Fl => "nominal b (FL)",
+        // The cascade models no disturbance: its integrators absorb it.
+        ControllerKind::Cascade => "none (cascade)",
+        // INDI measures the disturbance in the acceleration instead.
+        ControllerKind::Indi => "none (INDI)",
     };
     Panel {
         title: format!("b_{sym}: {used} vs true b(x)"),
@@ -540,7 +548,15 @@ pub fn write_all(out: &Path, records: &[RunRecord], scenario: &Scenario) -> Resu
     for axis in 0..4 {
         let caption = match records.len() {
             1 => format!("Tracking error, {}", AXES[axis].0),
-            _ => format!("Tracking error, {}: ADRC vs FL", AXES[axis].0),
+            _ => format!(
+                "Tracking error, {}: {}",
+                AXES[axis].0,
+                records
+                    .iter()
+                    .map(|r| r.kind.name().to_uppercase())
+                    .collect::<Vec<_>>()
+                    .join(" vs ")
+            ),
         };
         fig(FILES[2 + axis], &caption, &error_panels(records, axis))?;
     }

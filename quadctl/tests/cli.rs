@@ -197,6 +197,60 @@ fn sim_writes_summary_with_every_field() {
 }
 
 #[test]
+fn sim_flies_every_listed_controller_and_refuses_bad_lists() {
+    let d = tempfile::tempdir().expect("tempdir");
+    let out = d.path().join("three");
+    let o = quadctl(&[
+        "sim",
+        "--no-plots",
+        "--controllers",
+        "adrc,fl,cascade,indi",
+        "--out",
+        out.to_str().expect("utf8"),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("summary.json")).expect("summary"))
+            .expect("json");
+    for ctrl in ["adrc", "fl", "cascade", "indi"] {
+        assert!(v[ctrl]["x"]["rms_error"].as_f64().is_some(), "{ctrl}: {v}");
+    }
+    let csv = std::fs::read_to_string(out.join("timeseries.csv")).expect("csv");
+    let header = csv.lines().next().expect("header");
+    for col in ["adrc_x", "fl_x", "cascade_x", "cascade_f4", "indi_x"] {
+        assert!(header.split(',').any(|c| c == col), "column {col}");
+    }
+    // Only the listed one.
+    let one = d.path().join("one");
+    let o = quadctl(&[
+        "sim",
+        "--no-plots",
+        "--controllers",
+        "cascade",
+        "--out",
+        one.to_str().expect("utf8"),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(one.join("summary.json")).expect("summary"))
+            .expect("json");
+    assert!(v.get("cascade").is_some() && v.get("adrc").is_none(), "{v}");
+    for (list, needle) in [("adrc,adrc", "listed twice"), ("adrc,pid", "pid")] {
+        let o = quadctl(&[
+            "sim",
+            "--no-plots",
+            "--controllers",
+            list,
+            "--out",
+            d.path().join("bad").to_str().expect("utf8"),
+        ]);
+        let err = stderr(&o);
+        assert_eq!(o.status.code(), Some(2), "{list}: {err}");
+        assert!(err.contains(needle) && !err.contains("panicked"), "{err}");
+    }
+}
+
+#[test]
 fn closed_stdout_does_not_panic() {
     use std::io::Read;
     let d = tempfile::tempdir().expect("tempdir");

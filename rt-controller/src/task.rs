@@ -87,7 +87,7 @@ fn ten_s() -> f64 {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ControllerTaskConfig {
-    /// `adrc` or `fl`.
+    /// A `ControllerKind` name: `adrc`, `fl` or `cascade`.
     pub controller_kind: String,
     pub vehicle: VehicleParams,
     pub controller: ControllerConfig,
@@ -139,16 +139,15 @@ pub struct ControllerTaskConfig {
 
 impl ControllerTaskConfig {
     pub fn kind(&self) -> Result<ControllerKind, ConfigError> {
-        match self.controller_kind.as_str() {
-            "adrc" => Ok(ControllerKind::Adrc),
-            "fl" => Ok(ControllerKind::Fl),
-            other => Err(ConfigError::new(
+        ControllerKind::parse(&self.controller_kind).ok_or_else(|| {
+            let allowed: Vec<&str> = ControllerKind::ALL.iter().map(|k| k.name()).collect();
+            ConfigError::new(
                 "controller_kind",
-                other,
+                &self.controller_kind,
                 "unknown controller",
-                "adrc, fl",
-            )),
-        }
+                allowed.join(", "),
+            )
+        })
     }
 
     pub fn validate(&self) -> Result<(), ConfigError> {

@@ -86,18 +86,7 @@ pub struct Scenario {
 }
 
 fn range(field: &str, v: f64, lo: f64, hi: f64, lo_open: bool) -> Result<(), ConfigError> {
-    let ok = v.is_finite() && (if lo_open { v > lo } else { v >= lo }) && v <= hi;
-    if ok {
-        Ok(())
-    } else {
-        let op = if lo_open { "<" } else { "<=" };
-        Err(ConfigError::new(
-            field,
-            v,
-            "out of range",
-            format!("{lo} {op} {field} <= {hi}"),
-        ))
-    }
+    quad_config::check_range(field, v, lo, hi, lo_open)
 }
 
 impl Scenario {

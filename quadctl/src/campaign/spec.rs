@@ -256,12 +256,13 @@ impl Spec {
 
     /// Range checks naming the field (the parameters' keys are checked on the scenario).
     pub fn validate(&self) -> Result<()> {
+        let allowed = ControllerKind::ALL.map(|k| k.name()).join(", ");
         if self.controllers.is_empty() {
-            bail!("controllers = []: at least one controller (allowed: adrc, fl)");
+            bail!("controllers = []: at least one controller (allowed: {allowed})");
         }
         for c in &self.controllers {
             if ControllerKind::parse(c).is_none() {
-                bail!("controllers: `{c}` is not a controller (allowed: adrc, fl)");
+                bail!("controllers: `{c}` is not a controller (allowed: {allowed})");
             }
         }
         if self.runs == 0 {

@@ -39,6 +39,10 @@ pub enum ControllerArg {
     Adrc,
     /// Standard feedback linearization.
     Fl,
+    /// PX4-style cascade (position P → velocity PID → attitude P → rate PID).
+    Cascade,
+    /// Incremental nonlinear dynamic inversion.
+    Indi,
 }
 
 impl From<ControllerArg> for control_core::controller::ControllerKind {
@@ -46,6 +50,8 @@ impl From<ControllerArg> for control_core::controller::ControllerKind {
         match a {
             ControllerArg::Adrc => Self::Adrc,
             ControllerArg::Fl => Self::Fl,
+            ControllerArg::Cascade => Self::Cascade,
+            ControllerArg::Indi => Self::Indi,
         }
     }
 }

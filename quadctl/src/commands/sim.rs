@@ -1,4 +1,5 @@
-//! `quadctl sim`: lockstep runs of ADRC and standard FL on a scenario.
+//! `quadctl sim`: lockstep runs of the listed controllers (default ADRC and standard FL) on a
+//! scenario.
 
 #[cfg(feature = "plots")]
 use anyhow::Context;
@@ -13,8 +14,8 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-/// Lockstep simulation (simulated time): runs ADRC and standard FL on the scenario and writes
-/// summary.json, timeseries.csv and plots.
+/// Lockstep simulation (simulated time): runs the controllers (default ADRC and standard FL)
+/// on the scenario and writes summary.json, timeseries.csv and plots.
 #[derive(Args)]
 pub struct SimArgs {
     /// Scenario TOML; default: the paper scenario embedded in the binary.
@@ -36,6 +37,14 @@ pub struct SimArgs {
     /// Override the scenario's seed.
     #[arg(long)]
     pub seed: Option<u64>,
+    /// The controllers to fly, comma-separated; every output gets one entry per kind.
+    #[arg(
+        long,
+        value_enum,
+        value_delimiter = ',',
+        default_values_t = [super::ControllerArg::Adrc, super::ControllerArg::Fl]
+    )]
+    pub controllers: Vec<super::ControllerArg>,
 }
 
 pub fn run(a: SimArgs) -> Result<()> {
@@ -52,12 +61,18 @@ pub fn run(a: SimArgs) -> Result<()> {
     let out = a
         .out
         .unwrap_or_else(|| Path::new("runs").join(&scenario.name));
-    fly_and_write(
-        &scenario,
-        &[ControllerKind::Adrc, ControllerKind::Fl],
-        &out,
-        a.no_plots,
-    )
+    let mut kinds: Vec<ControllerKind> = Vec::new();
+    for c in a.controllers {
+        let k = ControllerKind::from(c);
+        if kinds.contains(&k) {
+            anyhow::bail!(
+                "--controllers: `{}` is listed twice (allowed: each kind once)",
+                k.name()
+            );
+        }
+        kinds.push(k);
+    }
+    fly_and_write(&scenario, &kinds, &out, a.no_plots)
 }
 
 /// Flies `kinds` on `scenario` in lockstep and writes what `quadctl sim` writes into `out`:
