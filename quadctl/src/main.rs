@@ -28,6 +28,9 @@ enum Command {
     Bench(commands::bench::BenchArgs),
     Run(commands::run::RunArgs),
     Campaign(commands::campaign::CampaignArgs),
+    /// Regenerates the tables of docs/baselines.md: every controller on the paper scenario and
+    /// the real vehicle, and the default campaign with the variants the page discusses.
+    Baselines(commands::baselines::BaselinesArgs),
 }
 
 fn main() {
@@ -43,6 +46,7 @@ fn main() {
         Command::Run(a) => commands::run::run(a),
         Command::Bench(a) => commands::bench::run(a),
         Command::Campaign(a) => commands::campaign::run(a),
+        Command::Baselines(a) => commands::baselines::run(a),
     };
     if let Err(e) = result {
         eprintln!("error: {e:#}");

@@ -251,6 +251,54 @@ fn sim_flies_every_listed_controller_and_refuses_bad_lists() {
 }
 
 #[test]
+fn baselines_rewrites_only_its_tables_and_refuses_a_page_without_markers() {
+    let root = concat!(env!("CARGO_MANIFEST_DIR"), "/..");
+    let d = tempfile::tempdir().expect("tempdir");
+    let page = d.path().join("page.md");
+    let before = "# Page\n\nprose\n\n<!-- quadctl baselines: begin -->\nold\n<!-- quadctl baselines: end -->\n\nmore prose\n";
+    std::fs::write(&page, before).expect("write");
+    let args = |doc: &Path| {
+        vec![
+            "baselines".to_string(),
+            "--runs".into(),
+            "3".into(),
+            "--doc".into(),
+            doc.display().to_string(),
+            "--real-vehicle".into(),
+            format!("{root}/scenarios/real-vehicle.toml"),
+            "--campaign".into(),
+            format!("{root}/campaigns/default.toml"),
+        ]
+    };
+    let a = args(&page);
+    let o = quadctl(&a.iter().map(String::as_str).collect::<Vec<_>>());
+    assert!(o.status.success(), "{}", stderr(&o));
+    let after = std::fs::read_to_string(&page).expect("page");
+    assert!(after.starts_with("# Page\n\nprose\n\n<!-- quadctl baselines: begin -->\n"));
+    assert!(after.ends_with("<!-- quadctl baselines: end -->\n\nmore prose\n"));
+    assert!(!after.contains("\nold\n"));
+    for needle in [
+        "| cascade |",
+        "| indi |",
+        "adrc, paper design",
+        "indi, actuator model 30 ms",
+        "(recommended)",
+    ] {
+        assert!(after.contains(needle), "{needle} missing:\n{after}");
+    }
+    let bare = d.path().join("bare.md");
+    std::fs::write(&bare, "no markers here\n").expect("write");
+    let a = args(&bare);
+    let o = quadctl(&a.iter().map(String::as_str).collect::<Vec<_>>());
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(stderr(&o).contains("markers"), "{}", stderr(&o));
+    assert_eq!(
+        std::fs::read_to_string(&bare).expect("bare"),
+        "no markers here\n"
+    );
+}
+
+#[test]
 fn closed_stdout_does_not_panic() {
     use std::io::Read;
     let d = tempfile::tempdir().expect("tempdir");

@@ -1,4 +1,5 @@
-//! The per-cycle path (timer wake-up, ADRC step, deadline accounting) allocates nothing, and
+//! The per-cycle path (timer wake-up, ADRC step, deadline accounting) allocates nothing, nor
+//! does any control law's step, and
 //! neither does the controller process's whole cycle with iceoryx2 publish and receive on every
 //! topic it uses, over the product's `msgs::Transport` (`RtIpc`, pooled per-sample handles).
 //!
@@ -170,6 +171,66 @@ fn rt_cycle_path_allocates_nothing() {
     assert_eq!(report.counters.cycles, ITERATIONS as u64);
     assert_eq!(rt_loop.injector.injected(), 10);
     assert_eq!(allocs, 0, "the per-cycle path allocated {allocs} times");
+}
+
+/// Every law `ControllerKind` builds (the paper's ADRC and FL, the cascade, INDI, and the
+/// ADRC with its motor model), on truth and on the estimator's ESO design, steps through a
+/// mission with steps, turns and a disturbance without one allocator call: built once
+/// (allocation allowed), then only `step` and `restart_in_flight`.
+#[test]
+fn every_control_law_steps_without_allocating() {
+    use control_core::controller::ControllerKind;
+    let p = VehicleParams::PAPER;
+    for on_estimates in [false, true] {
+        for motor_tau in [0.0, 0.03] {
+            let mut cfg = ControllerConfig::paper();
+            cfg.eso_motor_tau_s = motor_tau;
+            cfg.indi.actuator_tau_s = motor_tau;
+            let design = cfg
+                .design(&p, "controller")
+                .expect("paper design")
+                .resolve_eso(on_estimates);
+            for kind in ControllerKind::ALL {
+                let mut law = kind.build(&design).expect("law");
+                let mut m = Measurement {
+                    position: Vector3::new(0.0, 0.0, -1.0),
+                    ..Measurement::default()
+                };
+                law.reset(&m, &Vector4::new(0.0, 0.0, -1.0, 0.0));
+                let (allocs, acc) = allocations_during(|| {
+                    let mut acc = 0.0;
+                    for k in 0..2_000u32 {
+                        let t = f64::from(k) * 0.01;
+                        // A wobbling measurement and set-point steps: every branch moves.
+                        m.position[0] = 0.1 * (t * 0.7).sin();
+                        m.velocity[0] = 0.07 * (t * 0.7).cos();
+                        m.euler = Vector3::new(0.02 * t.sin(), -0.01 * t.cos(), 0.3 * t.sin());
+                        m.rates = Vector3::new(0.02 * t.cos(), 0.01 * t.sin(), 0.3 * t.cos());
+                        m.acceleration = Vector3::new(0.1 * t.sin(), 0.0, 0.05 * t.cos());
+                        let setpoint = if k < 1000 {
+                            Vector4::new(0.0, 0.0, -1.0, 0.0)
+                        } else {
+                            Vector4::new(2.0, -1.0, -3.0, 0.8)
+                        };
+                        if k == 1500 {
+                            law.restart_in_flight(&m);
+                        }
+                        let out = law.step(&ControlInput {
+                            measurement: m,
+                            setpoint,
+                        });
+                        acc += out.rotor_forces[0];
+                    }
+                    acc
+                });
+                assert!(acc.is_finite(), "{kind:?}");
+                assert_eq!(
+                    allocs, 0,
+                    "{kind:?} (estimates {on_estimates}, motor model {motor_tau} s) allocated"
+                );
+            }
+        }
+    }
 }
 
 /// Global-allocator calls made on this thread.

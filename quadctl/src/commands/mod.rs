@@ -1,5 +1,6 @@
 //! One module per `quadctl` subcommand: its clap arguments and its `run`.
 
+pub mod baselines;
 pub mod bench;
 pub mod campaign;
 pub mod compare;
