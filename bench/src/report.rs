@@ -513,6 +513,14 @@ impl BenchReport {
                 "FL (estimator + differentiators + FL solve + allocation)",
                 &step.fl,
             ),
+            (
+                "PX4-style cascade (estimator + shapers + 3 loops + desaturating mixer)",
+                &step.cascade,
+            ),
+            (
+                "INDI (estimator + shapers + filters + increments + desaturating mixer)",
+                &step.indi,
+            ),
             ("plant RK4 step", &step.plant_rk4),
             (
                 "clock read (included once in each row above)",
@@ -716,7 +724,7 @@ impl BenchReport {
         let _ = writeln!(
             s,
             "HDR percentile files (`*.hgrm`, values in µs, {} files, listed in bench.json): \
-             `controller_step_{{adrc,fl}}`, `plant_rk4_step`, `clock_read`, \
+             `controller_step_{{adrc,fl,cascade,indi}}`, `plant_rk4_step`, `clock_read`, \
              `jitter_<condition>_<rate>hz_{{ours,cyclictest}}`, \
              `ipc_<condition>_<payload>_<variant>[_age]`.",
             self.files.len()

@@ -39,6 +39,9 @@ pub struct StepCostConfig {
 pub struct StepCostResult {
     pub adrc: Summary,
     pub fl: Summary,
+    /// The baselines of issue 14 (PX4-style cascade, INDI), same pass, same estimator.
+    pub cascade: Summary,
+    pub indi: Summary,
     pub plant_rk4: Summary,
     /// Cost of one CLOCK_MONOTONIC read (two reads back to back): included once in every
     /// sample above.
@@ -56,6 +59,8 @@ pub struct StepCostResult {
 pub struct StepCostHists {
     pub adrc: Hist,
     pub fl: Hist,
+    pub cascade: Hist,
+    pub indi: Hist,
     pub plant_rk4: Hist,
     pub clock_read: Hist,
 }
@@ -167,21 +172,24 @@ pub fn measure(
     cfg: &StepCostConfig,
 ) -> Result<(StepCostResult, StepCostHists), ConfigError> {
     let scenario = with_sensors(scenario);
-    let kinds = [ControllerKind::Adrc, ControllerKind::Fl];
+    let kinds = ControllerKind::ALL;
     for k in kinds {
         pass(&scenario, k, cfg.warmup_s, None, None)?;
     }
     let mut adrc = new_hist();
     let mut fl = new_hist();
+    let mut cascade = new_hist();
+    let mut indi = new_hist();
     let mut plant = new_hist();
     let mut diverged = 0;
     let mut per_pass = 0;
     for _ in 0..cfg.passes.max(1) {
         for k in kinds {
-            let h = if k == ControllerKind::Adrc {
-                &mut adrc
-            } else {
-                &mut fl
+            let h = match k {
+                ControllerKind::Adrc => &mut adrc,
+                ControllerKind::Fl => &mut fl,
+                ControllerKind::Cascade => &mut cascade,
+                ControllerKind::Indi => &mut indi,
             };
             let (n, div) = pass(&scenario, k, cfg.pass_s, Some(h), Some(&mut plant))?;
             per_pass = per_pass.max(n);
@@ -197,6 +205,8 @@ pub fn measure(
     let result = StepCostResult {
         adrc: Summary::of(&adrc),
         fl: Summary::of(&fl),
+        cascade: Summary::of(&cascade),
+        indi: Summary::of(&indi),
         plant_rk4: Summary::of(&plant),
         clock_read: Summary::of(&clock),
         passes_per_controller: cfg.passes.max(1),
@@ -211,6 +221,8 @@ pub fn measure(
         StepCostHists {
             adrc,
             fl,
+            cascade,
+            indi,
             plant_rk4: plant,
             clock_read: clock,
         },
@@ -233,7 +245,8 @@ mod tests {
         assert_eq!(r.sensors_profile, "paper");
         assert_eq!(r.adrc.count, 51);
         assert_eq!(r.fl.count, 51);
-        assert_eq!(r.plant_rk4.count, 2 * 500);
+        assert_eq!((r.cascade.count, r.indi.count), (51, 51));
+        assert_eq!(r.plant_rk4.count, 4 * 500);
         assert_eq!(r.clock_read.count, 100);
         assert_eq!(r.diverged_passes, 0);
         assert_eq!(h.adrc.len(), 51);

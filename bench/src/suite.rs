@@ -1112,6 +1112,8 @@ pub fn run(
         hists: vec![
             ("controller_step_adrc.hgrm".into(), step_hists.adrc),
             ("controller_step_fl.hgrm".into(), step_hists.fl),
+            ("controller_step_cascade.hgrm".into(), step_hists.cascade),
+            ("controller_step_indi.hgrm".into(), step_hists.indi),
             ("plant_rk4_step.hgrm".into(), step_hists.plant_rk4),
             ("clock_read.hgrm".into(), step_hists.clock_read),
         ],
