@@ -78,7 +78,8 @@ impl Plant {
         if motors.is_some() || k != 1.0 {
             // At rest and hovering on the nominal coefficient, as the controller starts.
             let hover = self.params.hover_thrust() / 4.0;
-            self.rotors = Some(Rotors::new(motors, k, self.params.f_max, hover));
+            let delay = motors.map_or(0, |m| (m.delay_s / self.step_s).round() as usize);
+            self.rotors = Some(Rotors::new(motors, k, self.params.f_max, hover).with_delay(delay));
         }
         self
     }
@@ -137,7 +138,10 @@ impl Plant {
 
     /// Advances one step with the commanded rotor forces (clipped here, as the rotors would).
     pub fn step(&mut self, commanded: &[f64; 4]) {
-        let f = dynamics::clip_forces(&self.params, commanded);
+        let mut f = dynamics::clip_forces(&self.params, commanded);
+        if let Some(r) = &mut self.rotors {
+            f = r.delayed(f);
+        }
         let u: Vector4<f64> = airframe::mix(&self.params, &f);
         let (t0, h) = (self.t, self.step_s);
         let (state, last_u) = {
@@ -270,6 +274,7 @@ mod tests {
             tau_down_s: 0.05,
             thrust_scale: 1.0,
             efficiency: [1.0; 4],
+            delay_s: 0.0,
         };
         let mut lagged = plant(Realism {
             motors: Some(&m),

@@ -1,8 +1,9 @@
 //! What the rotors really produce from a command: the `[motors]` section (a first-order lag per
 //! rotor with separate spin-up and spin-down time constants, a thrust-coefficient scale for
 //! battery sag, a per-motor efficiency for a partial failure) and the `[truth]` thrust
-//! coefficient, with the clip to [0, f_max] on the actual force. Without either, the rotors
-//! are ideal: the actual force is the clipped command, as in the paper.
+//! coefficient, with the clip to [0, f_max] on the actual force, and a transport delay of the
+//! command (ESC protocol, bus and computation latency). Without either, the rotors are ideal:
+//! the actual force is the clipped command, as in the paper.
 
 use quad_config::ConfigError;
 use serde::{Deserialize, Serialize};
@@ -22,7 +23,15 @@ pub struct MotorsConfig {
     /// Each rotor's share of its nominal force (one motor at 0.8 = a partial failure).
     #[serde(default = "ones")]
     pub efficiency: [f64; 4],
+    /// Time from the command to the rotors acting on it (s; 0 = none; a whole number of plant
+    /// steps): the ESC protocol, the bus and the controller's computation. The loop margins'
+    /// delay sweep varies it.
+    #[serde(default)]
+    pub delay_s: f64,
 }
+
+/// The longest command delay `[motors]` accepts (s).
+pub const MAX_DELAY_S: f64 = 0.5;
 
 fn one() -> f64 {
     1.0
@@ -42,6 +51,14 @@ impl MotorsConfig {
                     "0 <= tau <= 1 s (0 = instant)",
                 ));
             }
+        }
+        if !(self.delay_s.is_finite() && (0.0..=MAX_DELAY_S).contains(&self.delay_s)) {
+            return Err(ConfigError::new(
+                "motors.delay_s",
+                self.delay_s,
+                "out of range",
+                "0 <= delay <= 0.5 s (0 = none)",
+            ));
         }
         scale_in_range("motors.thrust_scale", self.thrust_scale)?;
         for (i, e) in self.efficiency.iter().enumerate() {
@@ -77,6 +94,9 @@ pub struct Rotors {
     gain: [f64; 4],
     f_max: f64,
     state: [f64; 4],
+    /// The commands in flight, oldest at `next` (empty: no delay). Sized once, at set-up.
+    in_flight: Vec<[f64; 4]>,
+    next: usize,
 }
 
 impl Rotors {
@@ -98,6 +118,28 @@ impl Rotors {
             gain: eff.map(|e| e * scale * thrust_coefficient),
             f_max,
             state: [initial.clamp(0.0, f_max); 4],
+            in_flight: Vec::new(),
+            next: 0,
+        }
+    }
+
+    /// The same rotors acting on each command `steps` plant steps after it was given; until
+    /// then on the force they started at (hover), as the commands before the first were.
+    pub fn with_delay(mut self, steps: usize) -> Self {
+        self.in_flight = vec![self.state; steps];
+        self.next = 0;
+        self
+    }
+
+    /// Hands `commanded` to the delay line and returns the command the rotors act on now.
+    pub fn delayed(&mut self, commanded: [f64; 4]) -> [f64; 4] {
+        match self.in_flight.get_mut(self.next) {
+            None => commanded,
+            Some(slot) => {
+                let out = std::mem::replace(slot, commanded);
+                self.next = (self.next + 1) % self.in_flight.len();
+                out
+            }
         }
     }
 
@@ -152,7 +194,17 @@ mod tests {
             tau_down_s: down,
             thrust_scale: 1.0,
             efficiency: [1.0; 4],
+            delay_s: 0.0,
         }
+    }
+
+    #[test]
+    fn a_delayed_command_is_acted_on_its_steps_later_and_the_first_ones_hold_the_start() {
+        let mut r = Rotors::new(Some(&motors(0.0, 0.0)), 1.0, 5.0, 1.5).with_delay(3);
+        let out: Vec<f64> = (0..6).map(|k| r.delayed([k as f64; 4])[0]).collect();
+        assert_eq!(out, [1.5, 1.5, 1.5, 0.0, 1.0, 2.0]);
+        let mut r = Rotors::new(None, 1.0, 5.0, 1.5);
+        assert_eq!(r.delayed([4.0; 4]), [4.0; 4]);
     }
 
     /// Steps of `h` until the first whose end is at or past `t`: the force there and one
@@ -229,6 +281,13 @@ mod tests {
         .validate()
         .expect_err("refused");
         assert_eq!(e.field, "motors.thrust_scale");
+        let e = MotorsConfig {
+            delay_s: 0.6,
+            ..motors(0.01, 0.02)
+        }
+        .validate()
+        .expect_err("refused");
+        assert_eq!(e.field, "motors.delay_s");
         assert!(
             toml::from_str::<MotorsConfig>("tau_up_s = 0.01\ntau_down_s = 0.02\ntau = 1\n")
                 .is_err()

@@ -4,6 +4,7 @@
 pub mod campaign;
 pub mod doctor;
 pub mod lockstep;
+pub mod margins;
 #[cfg(feature = "plots")]
 pub mod plots;
 pub mod realtime;

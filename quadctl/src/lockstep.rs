@@ -185,6 +185,12 @@ pub struct TaskStats {
     pub motor_rejected: u64,
 }
 
+/// A test signal added to the motor command on its way to the plant — the loop broken at the
+/// plant input, for the loop margins: Δu at scenario time `t` in the wrench channels of
+/// `control_core::model::mix` (thrust, roll and pitch force differences, yaw moment), held over
+/// the control period as the command is. The samples keep the controller's own command.
+pub type InputSignal = Box<dyn Fn(f64) -> [f64; 4] + Send>;
+
 /// A lockstep run advanced one control sample at a time, so long runs (soaks) can stream
 /// their samples instead of keeping them.
 pub struct Lockstep {
@@ -203,6 +209,7 @@ pub struct Lockstep {
     forces: [f64; 4],
     /// GPS fixes the estimator accepted since the last call to `take_gps`.
     gps_marks: Vec<GpsMark>,
+    input_signal: Option<InputSignal>,
     done: bool,
     pub diverged_at: Option<f64>,
 }
@@ -277,6 +284,7 @@ impl Lockstep {
             j: 0,
             forces: [params.hover_thrust() / 4.0; 4],
             gps_marks: Vec::new(),
+            input_signal: None,
             done: false,
             diverged_at: None,
             scenario: scenario.clone(),
@@ -331,6 +339,12 @@ impl Lockstep {
     /// The last motor command the task published.
     pub fn last_command(&self) -> Option<MotorCommand> {
         self.drive.last.map(|o| o.command)
+    }
+
+    /// Adds `signal` to every command from the next control cycle on (None: the command as
+    /// the controller gave it).
+    pub fn set_input_signal(&mut self, signal: Option<InputSignal>) {
+        self.input_signal = signal;
     }
 
     /// GPS fixes the estimator accepted since the last call.
@@ -462,6 +476,14 @@ impl Lockstep {
             } else {
                 cmd.rotor_forces
             };
+            if let (Some(signal), false) =
+                (&self.input_signal, cmd.mode() == Some(MotorMode::Disarmed))
+            {
+                let du = control_core::model::allocate(&self.params, &signal(t).into());
+                for (f, d) in self.forces.iter_mut().zip(du) {
+                    *f += d;
+                }
+            }
         }
         out
     }

@@ -31,6 +31,9 @@ enum Command {
     /// Regenerates the tables of docs/baselines.md: every controller on the paper scenario and
     /// the real vehicle, and the default campaign with the variants the page discusses.
     Baselines(commands::baselines::BaselinesArgs),
+    /// Delay, phase and gain margins of each controller's loop at hover (broken at the plant
+    /// input, measured in lockstep), cross-checked by lockstep delay and motor-lag sweeps.
+    Margins(commands::margins::MarginsArgs),
 }
 
 fn main() {
@@ -47,6 +50,7 @@ fn main() {
         Command::Bench(a) => commands::bench::run(a),
         Command::Campaign(a) => commands::campaign::run(a),
         Command::Baselines(a) => commands::baselines::run(a),
+        Command::Margins(a) => commands::margins::run(a),
     };
     if let Err(e) = result {
         eprintln!("error: {e:#}");

@@ -283,6 +283,8 @@ fn baselines_rewrites_only_its_tables_and_refuses_a_page_without_markers() {
         "adrc, paper design",
         "indi, actuator model 30 ms",
         "(recommended)",
+        "Loop margins at hover",
+        "adrc, motor model 19 ms, ESO bandwidth × 1",
     ] {
         assert!(after.contains(needle), "{needle} missing:\n{after}");
     }
@@ -295,6 +297,68 @@ fn baselines_rewrites_only_its_tables_and_refuses_a_page_without_markers() {
     assert_eq!(
         std::fs::read_to_string(&bare).expect("bare"),
         "no markers here\n"
+    );
+}
+
+#[test]
+fn margins_refuses_bad_options_by_name_and_prints_every_channel() {
+    for (arg, field) in [
+        ("--computation-delay-ms=500", "--computation-delay-ms = 500"),
+        ("--points-per-decade=1", "--points-per-decade = 1"),
+    ] {
+        let o = quadctl(&["margins", arg]);
+        assert_eq!(o.status.code(), Some(2), "{arg}: {}", stderr(&o));
+        assert!(stderr(&o).contains(field), "{arg}: {}", stderr(&o));
+    }
+    let d = tempfile::tempdir().expect("tempdir");
+    let csv = d.path().join("l.csv");
+    let o = quadctl(&[
+        "margins",
+        "--controllers",
+        "fl",
+        "--no-sweep",
+        "--points-per-decade",
+        "4",
+        "--responses",
+        csv.to_str().expect("utf8"),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(out.contains("| fl |") && out.contains("not flown"), "{out}");
+    let text = std::fs::read_to_string(&csv).expect("responses");
+    for c in ["thrust", "roll", "pitch", "yaw"] {
+        assert!(text.contains(&format!("fl,{c},")), "{c} missing:\n{text}");
+    }
+}
+
+#[test]
+fn a_refused_value_is_named_once_and_readably() {
+    let root = concat!(env!("CARGO_MANIFEST_DIR"), "/..");
+    let paper = std::fs::read_to_string(format!("{root}/scenarios/paper.toml")).expect("paper");
+    let d = tempfile::tempdir().expect("tempdir");
+    let bad = d.path().join("bad.toml");
+    std::fs::write(&bad, paper.replace("iy = 0.0073", "iy = 1e300")).expect("write");
+    let o = quadctl(&[
+        "sim",
+        "--no-plots",
+        "--scenario",
+        bad.to_str().expect("utf8"),
+    ]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    let e = stderr(&o);
+    assert!(e.contains("vehicle.iy = 1e300: out of range"), "{e}");
+    assert_eq!(
+        e.matches("vehicle.iy").count(),
+        2,
+        "named once (and once in the range): {e}"
+    );
+    let o = quadctl(&["sim", "--no-plots", "--scenario", "/nonexistent/s.toml"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert_eq!(
+        stderr(&o).matches("No such file").count(),
+        1,
+        "{}",
+        stderr(&o)
     );
 }
 

@@ -26,15 +26,17 @@ pub const PAPER_TOML: &str = include_str!("../../scenarios/paper.toml");
 
 #[derive(Debug, Error)]
 pub enum ScenarioError {
-    #[error("cannot read scenario {path}: {source}")]
-    Io {
-        path: String,
-        source: std::io::Error,
-    },
+    // The causes are part of the message, not a `source`: a chain printer (anyhow's `{:#}`)
+    // would print them twice.
+    #[error("cannot read scenario {path}: {cause}")]
+    Io { path: String, cause: std::io::Error },
     #[error("scenario {origin} is not valid: {message}(every field of scenarios/paper.toml is required unless marked optional; unknown keys are refused)")]
     Parse { origin: String, message: String },
-    #[error("scenario {origin}: {source}")]
-    Invalid { origin: String, source: ConfigError },
+    #[error("scenario {origin}: {problem}")]
+    Invalid {
+        origin: String,
+        problem: ConfigError,
+    },
 }
 
 /// A raw set-point change (one definition, shared with the controller process).
@@ -100,17 +102,17 @@ impl Scenario {
             origin: origin.to_string(),
             message: e.to_string(),
         })?;
-        s.validate().map_err(|source| ScenarioError::Invalid {
+        s.validate().map_err(|problem| ScenarioError::Invalid {
             origin: origin.to_string(),
-            source,
+            problem,
         })?;
         Ok(s)
     }
 
     pub fn load(path: &Path) -> Result<Self, ScenarioError> {
-        let text = std::fs::read_to_string(path).map_err(|source| ScenarioError::Io {
+        let text = std::fs::read_to_string(path).map_err(|cause| ScenarioError::Io {
             path: path.display().to_string(),
-            source,
+            cause,
         })?;
         Self::from_toml_str(&text, &path.display().to_string())
     }
@@ -256,6 +258,15 @@ impl Scenario {
     fn validate_realism(&self) -> Result<(), ConfigError> {
         if let Some(m) = &self.motors {
             m.validate()?;
+            let steps = (m.delay_s / self.plant.step_s).round();
+            if (steps * self.plant.step_s - m.delay_s).abs() > 1e-9 {
+                return Err(ConfigError::new(
+                    "motors.delay_s",
+                    m.delay_s,
+                    "not a whole number of plant steps",
+                    format!("a multiple of plant.step_s = {} s", self.plant.step_s),
+                ));
+            }
         }
         if let Some(t) = &self.truth {
             t.validate(&self.nominal_airframe())?;
@@ -433,7 +444,7 @@ mod tests {
     #[test]
     fn the_plant_process_flies_the_same_real_vehicle_as_lockstep() {
         let text = format!(
-            "{PAPER_TOML}\n[motors]\ntau_up_s = 0.0125\ntau_down_s = 0.025\nefficiency = [1, 1, 1, 0.9]\n\
+            "{PAPER_TOML}\n[motors]\ntau_up_s = 0.0125\ntau_down_s = 0.025\nefficiency = [1, 1, 1, 0.9]\ndelay_s = 0.003\n\
              [truth]\nmass = 0.7\nthrust_coefficient_scale = 0.95\npayload = {{ t_s = 0.2, mass_kg = 0.05 }}\n\
              [aero]\ndrag = [0.1, 0.1, 0.1]\nwind_mps = [2, 1, 0]\nturbulence = {{ severity = \"moderate\" }}\n"
         );
@@ -457,6 +468,21 @@ mod tests {
             paper.step(&f);
         }
         assert_ne!(paper.state(), lockstep.state());
+    }
+
+    #[test]
+    fn a_motor_delay_off_the_plant_step_grid_is_refused_by_name() {
+        let text = |d: &str| {
+            format!("{PAPER_TOML}\n[motors]\ntau_up_s = 0.01\ntau_down_s = 0.02\ndelay_s = {d}\n")
+        };
+        assert!(Scenario::from_toml_str(&text("0.004"), "test").is_ok());
+        let e = Scenario::from_toml_str(&text("0.0045"), "test")
+            .expect_err("refused")
+            .to_string();
+        assert!(
+            e.contains("motors.delay_s") && e.contains("0.0045") && e.contains("plant.step_s"),
+            "{e}"
+        );
     }
 
     #[test]

@@ -12,6 +12,7 @@ use quadctl::campaign::report::{self, ControllerStats};
 use quadctl::campaign::spec::{Campaign, Distribution, Parameter};
 use quadctl::campaign::Shard;
 use quadctl::lockstep;
+use quadctl::margins::{self, controller_margins, MarginOptions};
 use quadctl::summary::ControllerSummary;
 use scenario::Scenario;
 use sensors::SensorProfile;
@@ -129,6 +130,79 @@ fn variant(
     Ok(report::stats(&c, &rows))
 }
 
+/// The loop margins at hover: every kind on the paper vehicle, and on the real vehicle with the
+/// ADRC's paper design and motor-model-only variant beside the recommended one.
+fn margin_tables(rv: &Scenario) -> Result<String> {
+    let o = MarginOptions::default();
+    let paper = Scenario::paper();
+    let mut rows = Vec::new();
+    for k in ControllerKind::ALL {
+        rows.push((k.name().to_string(), controller_margins(&paper, k, &o)?));
+    }
+    let mut out = format!(
+        "Loop margins at hover (`quadctl margins`: the loop broken at the plant input one wrench \
+         channel at a time, computation delay {:.0} ms, ZOH of the {:.0} Hz command, the \
+         scenario's motors; the lockstep sweep's first failing added delay and symmetric lag \
+         beside the prediction). Paper vehicle:\n\n",
+        1e3 * o.computation_delay_s,
+        paper.controller.rate_hz
+    );
+    out += &margins::table(&rows, &o);
+    let mut rows = Vec::new();
+    let mut paper_design = rv.clone();
+    paper_design.controller.eso_motor_tau_s = 0.0;
+    paper_design.controller.eso_bandwidth_scale = 1.0;
+    let mut motor_model_only = rv.clone();
+    motor_model_only.controller.eso_bandwidth_scale = 1.0;
+    for k in ControllerKind::ALL {
+        rows.push((k.name().to_string(), controller_margins(rv, k, &o)?));
+        if k == ControllerKind::Adrc {
+            rows.push((
+                "adrc, paper design".to_string(),
+                controller_margins(&paper_design, k, &o)?,
+            ));
+            rows.push((
+                format!(
+                    "adrc, motor model {:.0} ms, ESO bandwidth × 1",
+                    1e3 * rv.controller.eso_motor_tau_s
+                ),
+                controller_margins(&motor_model_only, k, &o)?,
+            ));
+        }
+    }
+    // The corner of the default campaign where the recommended ADRC's losses are: slow motors,
+    // a light vehicle, the campaign's 30 ms motor model.
+    let mut corner = rv.clone();
+    if let Some(m) = &mut corner.motors {
+        m.tau_up_s = 0.03;
+        m.tau_down_s = 0.06;
+    }
+    corner.truth = Some(plant_sim::TruthConfig {
+        mass: Some(0.8 * rv.vehicle.mass),
+        ..Default::default()
+    });
+    corner.controller.eso_motor_tau_s = 0.03;
+    for bw in [0.5, 1.0] {
+        corner.controller.eso_bandwidth_scale = bw;
+        rows.push((
+            format!(
+                "adrc at the campaign's corner (motors 30 / 60 ms, mass 0.8×, motor model 30 ms), \
+                 ESO bandwidth × {bw}"
+            ),
+            controller_margins(&corner, ControllerKind::Adrc, &o)?,
+        ));
+    }
+    let _ = write!(
+        out,
+        "\n`{}` (motors τ_up {} / τ_down {} ms, its drag; its ADRC the recommended one):\n\n",
+        rv.name,
+        rv.motors.map_or(0.0, |m| 1e3 * m.tau_up_s),
+        rv.motors.map_or(0.0, |m| 1e3 * m.tau_down_s),
+    );
+    out += &margins::table(&rows, &o);
+    Ok(out)
+}
+
 pub fn tables(a: &BaselinesArgs) -> Result<String> {
     let started = Instant::now();
     let mut out = String::new();
@@ -165,6 +239,8 @@ pub fn tables(a: &BaselinesArgs) -> Result<String> {
         ),
         &rows,
     );
+    out += "\n";
+    out += &margin_tables(&rv)?;
     let base = Campaign::load(&a.campaign)?;
     let runs = a.runs.unwrap_or(base.spec.runs);
     let header = "| controller | success | lost | max error p50 / p95 / p99 / max (m) | RMS p50 / p95 (m) | saturated | force std (N) |\n|---|---:|---:|---|---|---:|---:|\n";

@@ -7,6 +7,7 @@ pub mod compare;
 pub mod compare_runs;
 pub mod doctor;
 pub mod eso_table;
+pub mod margins;
 pub mod noise_sweep;
 pub mod rt_flags;
 pub mod run;
