@@ -23,12 +23,21 @@ impl ConfigError {
     ) -> Self {
         Self {
             field: field.into(),
-            value: value.to_string(),
+            value: readable(value.to_string()),
             reason: reason.into(),
             allowed: allowed.into(),
         }
     }
 }
+/// A number whose decimal form is too long to read (`1e300` is written with 300 zeros)
+/// in exponent form; anything else as it is.
+fn readable(value: String) -> String {
+    match value.parse::<f64>() {
+        Ok(x) if value.len() > 16 && x.is_finite() => format!("{x:e}"),
+        _ => value,
+    }
+}
+
 /// `v` within `lo < v <= hi` (`lo_open`) or `lo <= v <= hi`, else refused naming `field`: the
 /// one range check of every section.
 pub fn check_range(
@@ -52,16 +61,21 @@ pub fn check_range(
     }
 }
 
-/// The plant step every process and lockstep integrate with: `0 < step_s <= 0.1` s.
+/// The finest plant step accepted (s). RK4 on this vehicle is exact to rounding well above it
+/// (the fastest dynamics, a 10 ms motor lag, are 1000 steps long), and below it an 80 s flight
+/// takes minutes of integration for nothing.
+pub const MIN_PLANT_STEP_S: f64 = 1e-5;
+
+/// The plant step every process and lockstep integrate with: `1e-5 <= step_s <= 0.1` s.
 pub fn check_plant_step(step_s: f64) -> Result<(), ConfigError> {
-    if step_s.is_finite() && step_s > 0.0 && step_s <= 0.1 {
+    if (MIN_PLANT_STEP_S..=0.1).contains(&step_s) {
         Ok(())
     } else {
         Err(ConfigError::new(
             "plant.step_s",
             step_s,
             "out of range",
-            "0 < step_s <= 0.1",
+            "1e-5 <= step_s <= 0.1 s",
         ))
     }
 }
@@ -79,4 +93,34 @@ pub fn steps_per(period: f64, step: f64, field: &str) -> Result<u64, ConfigError
         ));
     }
     Ok(n.round() as u64)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_refused_number_is_written_readably() {
+        let e = check_range("vehicle.iy", 1e300, 0.0, 1000.0, true).expect_err("refused");
+        assert_eq!(e.value, "1e300");
+        assert_eq!(
+            e.to_string(),
+            "vehicle.iy = 1e300: out of range (allowed: 0 < vehicle.iy <= 1000)"
+        );
+        let e = check_range("x", 1e-300, 1.0, 2.0, false).expect_err("refused");
+        assert_eq!(e.value, "1e-300");
+        assert_eq!(ConfigError::new("x", 0.0073, "r", "a").value, "0.0073");
+        assert_eq!(ConfigError::new("x", "fast", "r", "a").value, "fast");
+        assert_eq!(ConfigError::new("x", f64::NAN, "r", "a").value, "NaN");
+    }
+
+    #[test]
+    fn a_plant_step_finer_than_makes_sense_is_refused() {
+        assert!(check_plant_step(0.001).is_ok() && check_plant_step(1e-5).is_ok());
+        let e = check_plant_step(1e-7).expect_err("refused");
+        assert_eq!(
+            e.to_string(),
+            "plant.step_s = 0.0000001: out of range (allowed: 1e-5 <= step_s <= 0.1 s)"
+        );
+    }
 }

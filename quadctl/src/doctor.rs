@@ -28,7 +28,8 @@ pub const SHM_BLOCKING_BYTES: u64 = 8 * 1024 * 1024;
 pub const SHM_WARN_BYTES: u64 = 64 * 1024 * 1024;
 /// Default iceoryx2 root path (relative to the root).
 pub const ICEORYX2_ROOT: &str = "tmp/iceoryx2";
-/// Parent of the private iceoryx2 roots of `quadctl run` (its `--ipc-base` default).
+/// The shared parent of the private iceoryx2 roots that `quadctl run` used before its default
+/// became per user (still scanned: older runs may have left files there).
 pub const QUADCTL_IPC_BASE: &str = "tmp/quadctl-ipc";
 /// Where Raspberry Pi kernels expose the firmware's throttling flags (hex).
 pub const PI_THROTTLED_SYSFS: &str = "sys/devices/platform/soc/soc:firmware/get_throttled";
@@ -283,7 +284,16 @@ impl Default for Options {
     fn default() -> Self {
         Self {
             priority: 80,
-            iceoryx2_roots: vec![ICEORYX2_ROOT.to_string(), QUADCTL_IPC_BASE.to_string()],
+            iceoryx2_roots: vec![
+                ICEORYX2_ROOT.to_string(),
+                QUADCTL_IPC_BASE.to_string(),
+                // This user's default `--ipc-base`.
+                crate::realtime::setup::default_ipc_base()
+                    .display()
+                    .to_string()
+                    .trim_start_matches('/')
+                    .to_string(),
+            ],
         }
     }
 }
@@ -1068,6 +1078,49 @@ fn iceoryx2_shm_files(t: &Tree) -> (BTreeMap<String, Vec<String>>, usize) {
     (shm_by_prefix, benign)
 }
 
+/// The `/dev/shm` files of dead `quadctl` runs of user `uid`: iceoryx2 segments whose prefix is a
+/// run's (`quad` + 16 hex digits), that `uid` owns, that no live process holds or maps (a run's
+/// processes map every segment of theirs), and none of whose files changed in the last `min_age`
+/// (a run starting this instant has not mapped its first segment yet). Another user's files and
+/// a live run's are never listed.
+pub fn dead_run_shm_files(t: &Tree, uid: u32, min_age: std::time::Duration) -> Vec<PathBuf> {
+    use std::os::unix::fs::MetadataExt;
+    let (shm_by_prefix, _) = iceoryx2_shm_files(t);
+    let (held, _) = held_paths(t);
+    let now = std::time::SystemTime::now();
+    let mut out = Vec::new();
+    for (prefix, files) in &shm_by_prefix {
+        let is_run = prefix.len() == 21
+            && prefix.starts_with("quad")
+            && prefix.ends_with('_')
+            && prefix[4..20].bytes().all(|c| c.is_ascii_hexdigit());
+        if !is_run || files.iter().any(|f| held.contains_key(f)) {
+            continue;
+        }
+        // Every file of the prefix, its global_mgmt marker too.
+        let paths: Vec<PathBuf> = t
+            .entries("dev/shm")
+            .unwrap_or_default()
+            .into_iter()
+            .filter(|(name, ty)| !ty.is_dir() && name.starts_with(prefix.as_str()))
+            .map(|(name, _)| t.path(&format!("dev/shm/{name}")))
+            .collect();
+        let settled = paths.iter().all(|p| {
+            std::fs::symlink_metadata(p).is_ok_and(|m| {
+                m.uid() == uid
+                    && m.modified()
+                        .ok()
+                        .and_then(|at| now.duration_since(at).ok())
+                        .is_some_and(|age| age >= min_age)
+            })
+        });
+        if settled {
+            out.extend(paths);
+        }
+    }
+    out
+}
+
 fn check_stale_iceoryx2(t: &Tree, roots: &[String]) -> Check {
     let (shm_by_prefix, benign) = iceoryx2_shm_files(t);
     let groups = root_groups(t, roots);
@@ -1485,6 +1538,36 @@ mod tests {
         assert_eq!(iceoryx2_shm_prefix(&format!("x_{h}.dynamic")), Some("x_"));
         assert_eq!(iceoryx2_shm_prefix("pulse-shm-1234"), None);
         assert_eq!(iceoryx2_shm_prefix("iox2_short.data"), None);
+    }
+
+    #[cfg(unix)]
+    #[test]
+    fn only_this_users_dead_runs_shm_files_are_listed_for_removal() {
+        use std::time::Duration;
+        let h = "0354a209029e7d094a819e2d4030ea331e6caaf0";
+        let dead = format!("dev/shm/quad0123456789abcdef_{h}_1.data");
+        let marker = format!("dev/shm/quad0123456789abcdef_{h}_node.0_10_0.global_mgmt");
+        let live = format!("dev/shm/quadfedcba9876543210_{h}_2.data");
+        let other = format!("dev/shm/iox2_{h}_3.data");
+        let files = [
+            (dead.as_str(), "x"),
+            (marker.as_str(), ""),
+            (live.as_str(), "x"),
+            (other.as_str(), "x"),
+            ("proc/77/comm", "rt-controller"),
+        ];
+        let d = tree(&files);
+        fs::create_dir_all(d.path().join("proc/77/fd")).expect("fd dir");
+        std::os::unix::fs::symlink(format!("/{live}"), d.path().join("proc/77/fd/5"))
+            .expect("symlink");
+        // SAFETY: no preconditions.
+        let me = unsafe { libc::geteuid() };
+        let mut got = dead_run_shm_files(&t(&d), me, Duration::ZERO);
+        got.sort();
+        assert_eq!(got, vec![d.path().join(&dead), d.path().join(&marker)]);
+        // Another user's files, and files younger than the age limit, are left alone.
+        assert!(dead_run_shm_files(&t(&d), me.wrapping_add(1), Duration::ZERO).is_empty());
+        assert!(dead_run_shm_files(&t(&d), me, Duration::from_secs(3600)).is_empty());
     }
 
     #[cfg(unix)]

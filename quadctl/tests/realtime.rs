@@ -903,3 +903,69 @@ fn run_files_are_private_and_nobody_cannot_publish_motor_commands() {
     );
     assert!(!nobody.contains("OPENED"), "{nobody}");
 }
+
+/// The default IPC base is per user: after root's run, `nobody` runs with the default too (a
+/// fixed shared base is 0700 and root's, which refused every other user).
+#[test]
+fn nobody_runs_with_the_default_ipc_base_after_a_root_run() {
+    use std::os::unix::fs::{MetadataExt, PermissionsExt};
+    use std::os::unix::process::CommandExt;
+    let _g = serial();
+    // SAFETY: no preconditions.
+    if unsafe { libc::geteuid() } != 0 {
+        eprintln!("not root: cannot run as nobody after root here; not exercised");
+        return;
+    }
+    let d = tempfile::tempdir().expect("tempdir");
+    // Readable and writable by nobody: the scenario and both outputs live here.
+    std::fs::set_permissions(d.path(), std::fs::Permissions::from_mode(0o777)).expect("chmod");
+    let scen = scenario(d.path(), 2.0);
+    std::fs::set_permissions(&scen, std::fs::Permissions::from_mode(0o644)).expect("chmod");
+    let args = |out: &str| {
+        vec![
+            "run".to_string(),
+            "--scenario".into(),
+            scen.display().to_string(),
+            "--out".into(),
+            d.path().join(out).display().to_string(),
+        ]
+    };
+    let as_root = Command::new(quadctl_bin())
+        .args(args("root"))
+        .env_remove("XDG_RUNTIME_DIR")
+        .output()
+        .expect("quadctl starts");
+    assert!(as_root.status.success(), "root: {}", text(&as_root));
+    let root_base = Path::new("/tmp/quadctl-0");
+    assert!(root_base.is_dir(), "root's default base");
+    let mut cmd = Command::new(quadctl_bin());
+    cmd.args(args("nobody")).env_remove("XDG_RUNTIME_DIR");
+    // SAFETY: async-signal-safe system calls only, between fork and exec; 65534 is
+    // nobody/nogroup, and no supplementary group of root's is kept.
+    unsafe {
+        cmd.pre_exec(|| {
+            if libc::setgroups(0, std::ptr::null()) != 0
+                || libc::setgid(65534) != 0
+                || libc::setuid(65534) != 0
+            {
+                return Err(std::io::Error::last_os_error());
+            }
+            Ok(())
+        });
+    }
+    let as_nobody = cmd.output().expect("quadctl starts as nobody");
+    assert!(
+        as_nobody.status.success(),
+        "nobody after root: {}",
+        text(&as_nobody)
+    );
+    // (nobody is refused real-time treatment, with one warning: not the point here)
+    assert!(
+        !text(&as_nobody).contains("ipc root"),
+        "{}",
+        text(&as_nobody)
+    );
+    let base = std::fs::metadata("/tmp/quadctl-65534").expect("nobody's default base");
+    assert_eq!(base.uid(), 65534);
+    assert!(d.path().join("nobody/summary.json").exists());
+}

@@ -365,6 +365,35 @@ duration = 0.3
     assert!(extra["imu_faulted"].as_u64().unwrap_or(0) >= 25, "{extra}");
 }
 
+/// Removes what a run killed with its supervisor left (once its processes are gone) and checks
+/// that none of its /dev/shm files remain.
+fn remove_run_files(run: &Value) {
+    let id = run["run_id"].as_str().expect("run_id");
+    let id = u64::from_str_radix(id.trim_start_matches("0x"), 16).expect("hex run id");
+    let prefix = run["prefix"].as_str().expect("prefix");
+    let root = Path::new(run["ipc_root"].as_str().expect("ipc_root"));
+    let env = msgs::RunEnv::new(id, prefix, root).expect("run env");
+    let started = Instant::now();
+    // The killed processes' mappings go when the kernel has reaped them.
+    while !env.files().is_empty() && started.elapsed() < Duration::from_secs(10) {
+        env.remove_files();
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let file_prefix = env.file_prefix();
+    let left: Vec<String> = std::fs::read_dir("/dev/shm")
+        .map(|rd| {
+            rd.flatten()
+                .map(|e| e.file_name().to_string_lossy().into_owned())
+                .filter(|n| n.starts_with(&file_prefix))
+                .collect()
+        })
+        .unwrap_or_default();
+    assert!(
+        left.is_empty(),
+        "the killed run left /dev/shm files: {left:?}"
+    );
+}
+
 /// A kill -9 of quadctl mid-soak leaves every completed window and whole CSV rows.
 #[test]
 fn realtime_soak_data_survives_kill_9_of_quadctl() {
@@ -399,6 +428,9 @@ fn realtime_soak_data_survives_kill_9_of_quadctl() {
             unsafe { libc::kill(p as i32, libc::SIGKILL) };
         }
     }
+    // Nobody is left to remove the run's files (its root goes with the temporary directory,
+    // its /dev/shm segments would not): the test that killed everything does.
+    remove_run_files(&run_json);
     let r = report(&out);
     assert_eq!(r["completed"], false);
     let n = r["windows"].as_u64().expect("windows");

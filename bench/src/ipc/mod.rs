@@ -132,12 +132,9 @@ pub enum IpcError {
     Params(String),
     #[error("iceoryx2 {what}: {detail}")]
     Iox { what: &'static str, detail: String },
-    #[error("{what}: {source}")]
-    Io {
-        what: String,
-        #[source]
-        source: std::io::Error,
-    },
+    // The cause is in the message, so not a `source` (a chain printer would repeat it).
+    #[error("{what}: {cause}")]
+    Io { what: String, cause: std::io::Error },
     #[error(transparent)]
     Rt(#[from] RtError),
 }
@@ -149,10 +146,10 @@ pub(crate) fn iox_err(what: &'static str, e: impl std::fmt::Debug) -> IpcError {
     }
 }
 
-pub(crate) fn io_err(what: impl Into<String>, source: std::io::Error) -> IpcError {
+pub(crate) fn io_err(what: impl Into<String>, cause: std::io::Error) -> IpcError {
     IpcError::Io {
         what: what.into(),
-        source,
+        cause,
     }
 }
 

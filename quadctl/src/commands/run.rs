@@ -37,9 +37,10 @@ pub struct RunArgs {
     /// Directory of plant-sim, sensors and rt-controller; default: next to quadctl.
     #[arg(long)]
     pub bin_dir: Option<PathBuf>,
-    /// Parent of the run's private iceoryx2 root.
-    #[arg(long, default_value = realtime::setup::DEFAULT_IPC_BASE)]
-    pub ipc_base: PathBuf,
+    /// Parent of the run's private iceoryx2 root; default per user:
+    /// /tmp/quadctl-<uid>.
+    #[arg(long)]
+    pub ipc_base: Option<PathBuf>,
 }
 
 pub fn run(a: RunArgs) -> Result<()> {
@@ -61,7 +62,9 @@ pub fn run(a: RunArgs) -> Result<()> {
     a.rt.apply(o.rt_mut())?;
     o.progress = a.progress;
     o.bin_dir = a.bin_dir;
-    o.ipc_base = a.ipc_base;
+    if let Some(b) = a.ipc_base {
+        o.ipc_base = b;
+    }
     let outcome = realtime::run(&o)?;
     print!("{}", outcome.table);
     println!("wrote {}", outcome.out_dir.display());

@@ -62,9 +62,10 @@ pub struct SoakArgs {
     /// Real-time soak: directory of plant-sim, sensors and rt-controller.
     #[arg(long)]
     pub bin_dir: Option<PathBuf>,
-    /// Real-time soak: parent of the run's private iceoryx2 root.
-    #[arg(long, default_value = quadctl::realtime::setup::DEFAULT_IPC_BASE)]
-    pub ipc_base: PathBuf,
+    /// Real-time soak: parent of the run's private iceoryx2 root; default per user:
+    /// /tmp/quadctl-<uid>.
+    #[arg(long)]
+    pub ipc_base: Option<PathBuf>,
 }
 
 pub fn run(a: SoakArgs) -> Result<()> {
@@ -139,7 +140,9 @@ fn run_realtime(a: &SoakArgs, base: &scenario::Scenario, cfg: &SoakConfig) -> Re
         });
     a.rt.apply(rt)?;
     o.bin_dir = a.bin_dir.clone();
-    o.ipc_base = a.ipc_base.clone();
+    if let Some(b) = &a.ipc_base {
+        o.ipc_base = b.clone();
+    }
     o.validate()?;
     let interactive = std::io::IsTerminal::is_terminal(&std::io::stderr());
     let duration = cfg.duration_s;

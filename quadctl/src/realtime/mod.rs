@@ -45,7 +45,7 @@ impl RunOptions {
             controller: ControllerKind::Adrc,
             progress: false,
             bin_dir: None,
-            ipc_base: PathBuf::from(setup::DEFAULT_IPC_BASE),
+            ipc_base: setup::default_ipc_base(),
         }
     }
 

@@ -12,8 +12,24 @@ use serde::{Deserialize, Serialize};
 use std::os::unix::fs::{DirBuilderExt, PermissionsExt};
 use std::path::{Path, PathBuf};
 
-/// Default parent of every run's private iceoryx2 root.
-pub const DEFAULT_IPC_BASE: &str = "/tmp/quadctl-ipc";
+/// The default parent of the run roots, one per user: the base is made 0700 by whoever creates
+/// it, so one fixed directory locked every other user out after root's first run.
+/// `/tmp/quadctl-<euid>`, or `/tmp/qc-<euid>` where a long uid would make a run's root too long
+/// for the Unix socket paths under it (`msgs::max_root_len`: 40 bytes with the run's 20-byte
+/// name; `$XDG_RUNTIME_DIR/…` is left out for that reason: `/run/user/1000/quadctl/quad…`
+/// does not fit).
+pub fn default_ipc_base() -> PathBuf {
+    // SAFETY: geteuid has no preconditions and cannot fail.
+    let uid = unsafe { libc::geteuid() };
+    let root_len = |base: &str| base.len() + 1 + prefix_of(0).len();
+    let long = format!("/tmp/quadctl-{uid}");
+    if root_len(&long) <= msgs::max_root_len(&prefix_of(0)) {
+        PathBuf::from(long)
+    } else {
+        PathBuf::from(format!("/tmp/qc-{uid}"))
+    }
+}
+
 /// The file in a run's root naming its supervisor.
 const OWNER_FILE: &str = "owner.json";
 
@@ -141,6 +157,22 @@ pub fn remove_dead_runs(base: &Path) -> Vec<String> {
     cleaned
 }
 
+/// A dead run's `/dev/shm` files are removed only once none changed for this long.
+const SHM_SETTLE: std::time::Duration = std::time::Duration::from_secs(10);
+
+/// Removes the `/dev/shm` files of this user's dead runs wherever their roots were (a run whose
+/// supervisor was killed with a temporary `--ipc-base` leaves them with no root to find them
+/// by): see [`crate::doctor::dead_run_shm_files`] for what counts as dead. Returns how many.
+pub fn remove_dead_shm() -> usize {
+    // SAFETY: geteuid has no preconditions and cannot fail.
+    let uid = unsafe { libc::geteuid() };
+    let tree = crate::doctor::Tree::new(Path::new("/"));
+    crate::doctor::dead_run_shm_files(&tree, uid, SHM_SETTLE)
+        .iter()
+        .filter(|p| std::fs::remove_file(p).is_ok())
+        .count()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -162,6 +194,16 @@ mod tests {
         let json = serde_json::to_string(&c).expect("json");
         let back: ControllerTaskConfig = serde_json::from_str(&json).expect("back");
         assert_eq!(back, c);
+    }
+
+    #[test]
+    fn the_default_ipc_base_is_this_users_and_leaves_room_for_the_run_root() {
+        let base = default_ipc_base();
+        // SAFETY: no preconditions.
+        let uid = unsafe { libc::geteuid() };
+        assert!(base.display().to_string().ends_with(&format!("-{uid}")), "{base:?}");
+        let root = base.join(prefix_of(new_run_id()));
+        assert!(RunEnv::new(1, &prefix_of(1), &root).is_ok(), "{root:?}");
     }
 
     #[test]

@@ -211,6 +211,10 @@ fn run_inner(opts: &RunOptions, hook: Option<&mut dyn SuperviseHook>) -> Result<
     for p in setup::remove_dead_runs(&opts.ipc_base) {
         eprintln!("removed the files of an earlier run that was killed ({p})");
     }
+    let n = setup::remove_dead_shm();
+    if n > 0 {
+        eprintln!("removed {n} /dev/shm file(s) of this user's dead runs");
+    }
     let run_id = setup::new_run_id();
     let prefix = setup::prefix_of(run_id);
     let root = setup::create_root(
