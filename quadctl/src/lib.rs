@@ -7,6 +7,7 @@ pub mod lockstep;
 pub mod margins;
 #[cfg(feature = "plots")]
 pub mod plots;
+pub mod progress;
 pub mod realtime;
 pub mod report;
 pub mod soak;

@@ -505,12 +505,22 @@ fn accept_all<M: msgs::Message>(
 
 /// Runs the scenario with one controller and keeps every sample.
 pub fn run(scenario: &Scenario, kind: ControllerKind) -> Result<RunRecord, ConfigError> {
+    run_observed(scenario, kind, &mut |_| {})
+}
+
+/// [`run`], telling `at` the scenario time of every sample (a progress display).
+pub fn run_observed(
+    scenario: &Scenario,
+    kind: ControllerKind,
+    at: &mut dyn FnMut(f64),
+) -> Result<RunRecord, ConfigError> {
     let mut sim = Lockstep::new(scenario, kind)?;
     let n = (scenario.duration_s * sim.scenario.controller.rate_hz).round() as usize;
     let mut samples = Vec::with_capacity(n + 1);
     let mut gps = Vec::new();
     let started = Instant::now();
     while let Some(s) = sim.next_sample() {
+        at(s.t);
         samples.push(s);
         gps.append(&mut sim.gps_marks);
     }

@@ -363,6 +363,28 @@ fn a_refused_value_is_named_once_and_readably() {
 }
 
 #[test]
+fn a_long_sim_shows_its_progress_on_stderr() {
+    let d = tempfile::tempdir().expect("tempdir");
+    let out = d.path().join("run");
+    // Shown from the start instead of after 3 s, so a one-second run shows it.
+    let o = Command::new(env!("CARGO_BIN_EXE_quadctl"))
+        .args(["sim", "--no-plots", "--out", out.to_str().expect("utf8")])
+        .env("QUADCTL_PROGRESS_QUIET_S", "0")
+        .output()
+        .expect("runs");
+    assert!(o.status.success(), "{}", stderr(&o));
+    let e = stderr(&o);
+    assert!(
+        e.contains("sim adrc: ") && e.contains("s simulated), "),
+        "no progress line: {e}"
+    );
+    // By default a run this short says nothing on stderr.
+    let o = quadctl(&["sim", "--no-plots", "--out", out.to_str().expect("utf8")]);
+    assert!(o.status.success());
+    assert_eq!(stderr(&o), "", "a quick run is quiet");
+}
+
+#[test]
 fn closed_stdout_does_not_panic() {
     use std::io::Read;
     let d = tempfile::tempdir().expect("tempdir");

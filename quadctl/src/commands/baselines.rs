@@ -203,22 +203,37 @@ fn margin_tables(rv: &Scenario) -> Result<String> {
     Ok(out)
 }
 
+/// The parts [`tables`] reports progress by.
+const STAGES: usize = 9;
+
 pub fn tables(a: &BaselinesArgs) -> Result<String> {
     let started = Instant::now();
+    // Minutes of work: say which part is under way (stderr; the tables go to the page).
+    let mut part = 0;
+    let mut stage = |what: &str| {
+        part += 1;
+        eprintln!(
+            "baselines {part}/{STAGES} ({:.0} s in): {what}",
+            started.elapsed().as_secs_f64()
+        );
+    };
     let mut out = String::new();
     let mut paper = Scenario::paper();
     paper.sensors.profile = SensorProfile::Truth;
+    stage("the paper scenario, truth sensors");
     out += &sim_table(
         "Paper scenario, truth sensors (`quadctl sim --controllers adrc,fl,cascade,indi --sensors truth`):",
         &fly_all(&paper)?,
     );
     paper.sensors.profile = SensorProfile::Paper;
+    stage("the paper scenario, paper sensors");
     out += "\n";
     out += &sim_table(
         "Paper scenario, `paper` sensors (estimator):",
         &fly_all(&paper)?,
     );
     let rv = Scenario::load(&a.real_vehicle)?;
+    stage("the real vehicle");
     let mut rows = fly_all(&rv)?;
     let mut paper_design = rv.clone();
     paper_design.controller.eso_motor_tau_s = 0.0;
@@ -240,6 +255,7 @@ pub fn tables(a: &BaselinesArgs) -> Result<String> {
         &rows,
     );
     out += "\n";
+    stage("loop margins at hover and their sweeps");
     out += &margin_tables(&rv)?;
     let base = Campaign::load(&a.campaign)?;
     let runs = a.runs.unwrap_or(base.spec.runs);
@@ -250,12 +266,14 @@ pub fn tables(a: &BaselinesArgs) -> Result<String> {
         a.campaign.display(),
         base.spec.seed
     );
+    stage(&format!("the campaign, {runs} runs × every kind"));
     let all = variant(&base, &ControllerKind::ALL, &[], runs, a.threads)?;
     for k in ControllerKind::ALL {
         if let Some(s) = all.get(k.name()) {
             out += &campaign_row(k.name(), s);
         }
     }
+    stage("the campaign, INDI with its actuator model");
     let indi = variant(
         &base,
         &[ControllerKind::Indi],
@@ -287,6 +305,7 @@ pub fn tables(a: &BaselinesArgs) -> Result<String> {
             ],
         ),
     ] {
+        stage(&format!("the campaign, {label}"));
         let s = variant(&base, &[ControllerKind::Adrc], &extra, runs, a.threads)?;
         if let Some(s) = s.get("adrc") {
             out += &campaign_row(label, s);

@@ -68,7 +68,9 @@ pub fn run(a: MarginsArgs) -> Result<()> {
     let scenario = super::load_scenario(&a.scenario)?;
     let started = Instant::now();
     let mut rows = Vec::new();
-    for c in &a.controllers {
+    let mut progress = quadctl::progress::Progress::new("margins");
+    for (i, c) in a.controllers.iter().enumerate() {
+        progress.update(i as f64, a.controllers.len() as f64, " controllers");
         let kind = (*c).into();
         rows.push((
             control_core::controller::ControllerKind::name(kind).to_string(),

@@ -87,7 +87,12 @@ pub fn fly_and_write(
     let started = Instant::now();
     let records: Vec<RunRecord> = kinds
         .iter()
-        .map(|&k| lockstep::run(scenario, k))
+        .map(|&k| {
+            let mut p = quadctl::progress::Progress::new(format!("sim {}", k.name()));
+            lockstep::run_observed(scenario, k, &mut |t| {
+                p.update(t, scenario.duration_s, " s simulated")
+            })
+        })
         .collect::<Result<_, _>>()?;
     let wall_time_s = started.elapsed().as_secs_f64();
     let controllers: BTreeMap<String, ControllerSummary> = records

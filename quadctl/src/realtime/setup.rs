@@ -201,7 +201,10 @@ mod tests {
         let base = default_ipc_base();
         // SAFETY: no preconditions.
         let uid = unsafe { libc::geteuid() };
-        assert!(base.display().to_string().ends_with(&format!("-{uid}")), "{base:?}");
+        assert!(
+            base.display().to_string().ends_with(&format!("-{uid}")),
+            "{base:?}"
+        );
         let root = base.join(prefix_of(new_run_id()));
         assert!(RunEnv::new(1, &prefix_of(1), &root).is_ok(), "{root:?}");
     }
