@@ -29,11 +29,18 @@ impl ConfigError {
         }
     }
 }
-/// A number whose decimal form is too long to read (`1e300` is written with 300 zeros)
-/// in exponent form; anything else as it is.
+/// A number whose decimal form is too long to read (`1e300` is written with 300 zeros) in
+/// exponent form where that is shorter; anything else as it is.
 fn readable(value: String) -> String {
     match value.parse::<f64>() {
-        Ok(x) if value.len() > 16 && x.is_finite() => format!("{x:e}"),
+        Ok(x) if value.len() > 16 && x.is_finite() => {
+            let e = format!("{x:e}");
+            if e.len() < value.len() {
+                e
+            } else {
+                value
+            }
+        }
         _ => value,
     }
 }
@@ -112,6 +119,11 @@ mod tests {
         assert_eq!(ConfigError::new("x", 0.0073, "r", "a").value, "0.0073");
         assert_eq!(ConfigError::new("x", "fast", "r", "a").value, "fast");
         assert_eq!(ConfigError::new("x", f64::NAN, "r", "a").value, "NaN");
+        // A long mantissa stays as it is (its exponent form is no shorter).
+        assert_eq!(
+            ConfigError::new("x", 1.0541843789978678, "r", "a").value,
+            "1.0541843789978678"
+        );
     }
 
     #[test]

@@ -222,7 +222,7 @@ fn bad_specs_exit_2_naming_the_field() {
         (
             "[[parameters]]\nkey = \"aero.turbulence.severity\"\ndist = \"choice\"\nvalues = [\"light\", \"extreme\"]\n",
             vec![],
-            "(aero.turbulence.severity) at \"extreme\"",
+            "parameters[0].values[1] = \"extreme\" (aero.turbulence.severity)",
         ),
         ("", vec!["--runs", "4", "--shard", "5/8"], "would be empty"),
     ];

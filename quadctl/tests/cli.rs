@@ -60,7 +60,7 @@ fn f_max_below_hover_share_is_refused() {
     refused(
         d.path(),
         &text,
-        &["vehicle.f_max", "1.5", "m*g/4 = 1.5941 N < f_max"],
+        &["vehicle.f_max", "1.5", "= 1.5941 N < f_max"],
     );
 }
 

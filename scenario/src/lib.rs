@@ -139,7 +139,10 @@ impl Scenario {
                 "vehicle.f_max",
                 v.f_max,
                 "a rotor must be able to carry more than its share of the weight",
-                format!("m*g/4 = {hover_per_rotor:.4} N < f_max <= 100000 N"),
+                format!(
+                    "vehicle.mass * vehicle.g / 4 = {} * {} / 4 = {hover_per_rotor:.4} N < f_max <= 100000 N",
+                    v.mass, v.g
+                ),
             ));
         }
         quad_config::check_plant_step(self.plant.step_s)?;
@@ -150,8 +153,9 @@ impl Scenario {
                 "plant.step_s",
                 self.plant.step_s,
                 format!(
-                    "the control period {} s must be a whole number of plant steps",
-                    design.period
+                    "the control period {} s (1 / controller.rate_hz = 1 / {} Hz) must be a \
+                     whole number of plant steps",
+                    design.period, self.controller.rate_hz
                 ),
                 "step_s = period / n for an integer n >= 1",
             ));

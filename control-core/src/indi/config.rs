@@ -59,7 +59,12 @@ impl IndiConfig {
             0.0,
             0.45 * rate_hz,
             true,
-        )?;
+        )
+        .map_err(|mut e| {
+            // The bound comes from another field: name it.
+            e.allowed += &format!(" (0.45 × controller.rate_hz = {rate_hz} Hz)");
+            e
+        })?;
         check("actuator_tau_s", self.actuator_tau_s, 0.0, 1.0, false)?;
         check("tilt_max_deg", self.tilt_max_deg, 0.0, 89.0, true)?;
         Ok(())

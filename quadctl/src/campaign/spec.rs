@@ -365,26 +365,85 @@ impl Campaign {
     /// a uniform, log-uniform or grid, the mean of a normal).
     fn check_support(&self) -> Result<()> {
         let d0 = self.draw(0);
-        self.scenario(&d0)?;
-        for (i, p) in self.spec.parameters.iter().enumerate() {
-            let edges: Vec<toml::Value> = match &p.dist {
-                Distribution::Fixed { .. } => Vec::new(),
-                Distribution::Choice { values } => values.clone(),
-                Distribution::Uniform { low, high }
-                | Distribution::LogUniform { low, high }
-                | Distribution::Grid { low, high, .. } => {
-                    vec![toml::Value::Float(*low), toml::Value::Float(*high)]
+        for i in 0..self.spec.parameters.len() {
+            if let Err(e) = self.check_edges(Some(&d0), i) {
+                // The other parameters sit at run 0's draw, so one of theirs may be what is
+                // wrong: the one whose key the refusal names, or one that fails alone on the
+                // base (not merely for want of a field another one sets), is blamed first.
+                if let Some(j) = self.parameter_named_by(&e).filter(|j| *j != i) {
+                    self.check_edges(Some(&d0), j)?;
                 }
-                Distribution::Normal { mean, .. } => vec![toml::Value::Float(*mean)],
-            };
-            for v in edges {
-                let mut d = d0.clone();
-                d.values[i] = v.clone();
-                self.scenario(&d)
-                    .with_context(|| format!("parameters[{i}] ({}) at {}", p.key, v))?;
+                for j in (0..self.spec.parameters.len()).filter(|j| *j != i) {
+                    if let Err(alone) = self.check_edges(None, j) {
+                        if !format!("{alone:#}").contains("missing field") {
+                            return Err(alone);
+                        }
+                    }
+                }
+                return Err(e);
             }
         }
+        self.scenario(&d0)?;
         Ok(())
+    }
+
+    /// Every edge of parameter `i` (its value, bounds, mean or choices) with the others at
+    /// `others` (None: parameter `i` alone on the base); a refusal names the edge's field.
+    fn check_edges(&self, others: Option<&Draw>, i: usize) -> Result<()> {
+        let p = &self.spec.parameters[i];
+        let edges: Vec<(String, toml::Value)> = match &p.dist {
+            Distribution::Fixed { value } => vec![("value".to_string(), value.clone())],
+            Distribution::Choice { values } => values
+                .iter()
+                .enumerate()
+                .map(|(j, v)| (format!("values[{j}]"), v.clone()))
+                .collect(),
+            Distribution::Uniform { low, high }
+            | Distribution::LogUniform { low, high }
+            | Distribution::Grid { low, high, .. } => vec![
+                ("low".to_string(), toml::Value::Float(*low)),
+                ("high".to_string(), toml::Value::Float(*high)),
+            ],
+            Distribution::Normal { mean, .. } => {
+                vec![("mean".to_string(), toml::Value::Float(*mean))]
+            }
+        };
+        let alone = Self {
+            spec: Spec {
+                parameters: vec![p.clone()],
+                ..self.spec.clone()
+            },
+            base: self.base.clone(),
+            kinds: self.kinds.clone(),
+        };
+        for (field, v) in edges {
+            let context = || format!("parameters[{i}].{field} = {v} ({})", p.key);
+            match others {
+                Some(d0) => {
+                    let mut d = d0.clone();
+                    d.values[i] = v.clone();
+                    self.scenario(&d).with_context(context)?;
+                }
+                None => {
+                    let d = Draw {
+                        index: 0,
+                        seed: 0,
+                        values: vec![v.clone()],
+                    };
+                    alone.scenario(&d).with_context(context)?;
+                }
+            };
+        }
+        Ok(())
+    }
+
+    /// The parameter whose key is the scenario field `e` refuses, if any.
+    fn parameter_named_by(&self, e: &anyhow::Error) -> Option<usize> {
+        let field = e.chain().find_map(|c| match c.downcast_ref() {
+            Some(scenario::ScenarioError::Invalid { problem, .. }) => Some(problem.field.clone()),
+            _ => None,
+        })?;
+        self.spec.parameters.iter().position(|p| p.key == field)
     }
 
     /// The draw of run `index`.
