@@ -938,8 +938,22 @@ fn nobody_runs_with_the_default_ipc_base_after_a_root_run() {
     assert!(as_root.status.success(), "root: {}", text(&as_root));
     let root_base = Path::new("/tmp/quadctl-0");
     assert!(root_base.is_dir(), "root's default base");
-    let mut cmd = Command::new(quadctl_bin());
-    cmd.args(args("nobody")).env_remove("XDG_RUNTIME_DIR");
+    // The binaries where nobody can run them: the build directory may sit below a directory
+    // only root can traverse (a checkout in /root).
+    let bin = d.path().join("bin");
+    std::fs::create_dir(&bin).expect("bin dir");
+    std::fs::set_permissions(&bin, std::fs::Permissions::from_mode(0o755)).expect("chmod");
+    let built = quadctl_bin();
+    for b in ["quadctl", "plant-sim", "sensors", "rt-controller"] {
+        let from = built.with_file_name(b);
+        std::fs::copy(&from, bin.join(b)).unwrap_or_else(|e| panic!("copy {from:?}: {e}"));
+        std::fs::set_permissions(bin.join(b), std::fs::Permissions::from_mode(0o755))
+            .expect("chmod");
+    }
+    let mut cmd = Command::new(bin.join("quadctl"));
+    cmd.args(args("nobody"))
+        .env_remove("XDG_RUNTIME_DIR")
+        .current_dir(d.path());
     // SAFETY: async-signal-safe system calls only, between fork and exec; 65534 is
     // nobody/nogroup, and no supplementary group of root's is kept.
     unsafe {
