@@ -268,6 +268,8 @@ fn baselines_rewrites_only_its_tables_and_refuses_a_page_without_markers() {
             format!("{root}/scenarios/real-vehicle.toml"),
             "--campaign".into(),
             format!("{root}/campaigns/default.toml"),
+            "--tuned-cascade".into(),
+            format!("{root}/scenarios/paper-cascade-tuned.toml"),
         ]
     };
     let a = args(&page);
@@ -285,6 +287,7 @@ fn baselines_rewrites_only_its_tables_and_refuses_a_page_without_markers() {
         "(recommended)",
         "Loop margins at hover",
         "adrc, motor model 19 ms, ESO bandwidth × 1",
+        "| cascade, tuned for this vehicle |",
     ] {
         assert!(after.contains(needle), "{needle} missing:\n{after}");
     }
@@ -382,6 +385,31 @@ fn a_long_sim_shows_its_progress_on_stderr() {
     let o = quadctl(&["sim", "--no-plots", "--out", out.to_str().expect("utf8")]);
     assert!(o.status.success());
     assert_eq!(stderr(&o), "", "a quick run is quiet");
+}
+
+/// Every scenario and campaign spec the repository ships loads (the fault schedules in
+/// `scenarios/faults-*.toml` are not scenarios).
+#[test]
+fn every_shipped_scenario_and_campaign_spec_loads() {
+    let root = Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/.."));
+    let mut n = 0;
+    for (dir, campaign) in [("scenarios", false), ("campaigns", true)] {
+        for e in std::fs::read_dir(root.join(dir)).expect("dir").flatten() {
+            let p = e.path();
+            let name = p.file_name().and_then(|n| n.to_str()).unwrap_or_default();
+            if !name.ends_with(".toml") || name.starts_with("faults-") {
+                continue;
+            }
+            if campaign {
+                quadctl::campaign::spec::Campaign::load(&p)
+                    .unwrap_or_else(|e| panic!("{}: {e:#}", p.display()));
+            } else {
+                scenario::Scenario::load(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+            }
+            n += 1;
+        }
+    }
+    assert!(n >= 5, "{n} files");
 }
 
 #[test]

@@ -31,6 +31,9 @@ pub struct BaselinesArgs {
     /// The real-vehicle scenario.
     #[arg(long, default_value = "scenarios/real-vehicle.toml")]
     pub real_vehicle: PathBuf,
+    /// The paper scenario with the cascade tuned for this vehicle (rows beside PX4's defaults).
+    #[arg(long, default_value = "scenarios/paper-cascade-tuned.toml")]
+    pub tuned_cascade: PathBuf,
     /// The campaign spec whose draws every campaign row flies.
     #[arg(long, default_value = "campaigns/default.toml")]
     pub campaign: PathBuf,
@@ -121,10 +124,22 @@ fn variant(
     runs: u64,
     threads: usize,
 ) -> Result<std::collections::BTreeMap<String, ControllerStats>> {
+    variant_on(base, base.base.clone(), kinds, extra, runs, threads)
+}
+
+/// [`variant`] on another base scenario (the same draws).
+fn variant_on(
+    base: &Campaign,
+    scenario: Scenario,
+    kinds: &[ControllerKind],
+    extra: &[Parameter],
+    runs: u64,
+    threads: usize,
+) -> Result<std::collections::BTreeMap<String, ControllerStats>> {
     let mut spec = base.spec.clone();
     spec.controllers = kinds.iter().map(|k| k.name().to_string()).collect();
     spec.parameters.extend(extra.iter().cloned());
-    let c = Campaign::new(spec, base.base.clone())?;
+    let c = Campaign::new(spec, scenario)?;
     let all = Shard::parse("1/1").map_err(anyhow::Error::msg)?;
     let rows = c.run(runs, all, threads, &|_| {})?;
     Ok(report::stats(&c, &rows))
@@ -132,12 +147,18 @@ fn variant(
 
 /// The loop margins at hover: every kind on the paper vehicle, and on the real vehicle with the
 /// ADRC's paper design and motor-model-only variant beside the recommended one.
-fn margin_tables(rv: &Scenario) -> Result<String> {
+fn margin_tables(rv: &Scenario, tuned: &Scenario) -> Result<String> {
     let o = MarginOptions::default();
     let paper = Scenario::paper();
     let mut rows = Vec::new();
     for k in ControllerKind::ALL {
         rows.push((k.name().to_string(), controller_margins(&paper, k, &o)?));
+        if k == ControllerKind::Cascade {
+            rows.push((
+                TUNED.to_string(),
+                controller_margins(tuned, ControllerKind::Cascade, &o)?,
+            ));
+        }
     }
     let mut out = format!(
         "Loop margins at hover (`quadctl margins`: the loop broken at the plant input one wrench \
@@ -203,8 +224,25 @@ fn margin_tables(rv: &Scenario) -> Result<String> {
     Ok(out)
 }
 
+/// The label of the tuned cascade's rows.
+const TUNED: &str = "cascade, tuned for this vehicle";
+
+/// `rows` with the tuned cascade's row flown on `tuned` inserted after the cascade's.
+fn with_tuned(
+    mut rows: Vec<(String, ControllerSummary)>,
+    tuned: &Scenario,
+) -> Result<Vec<(String, ControllerSummary)>> {
+    let r = lockstep::run(tuned, ControllerKind::Cascade)?;
+    let at = rows
+        .iter()
+        .position(|(n, _)| n == ControllerKind::Cascade.name())
+        .map_or(rows.len(), |i| i + 1);
+    rows.insert(at, (TUNED.to_string(), ControllerSummary::from_record(&r)));
+    Ok(rows)
+}
+
 /// The parts [`tables`] reports progress by.
-const STAGES: usize = 9;
+const STAGES: usize = 10;
 
 pub fn tables(a: &BaselinesArgs) -> Result<String> {
     let started = Instant::now();
@@ -219,19 +257,28 @@ pub fn tables(a: &BaselinesArgs) -> Result<String> {
     };
     let mut out = String::new();
     let mut paper = Scenario::paper();
+    let mut tuned = Scenario::load(&a.tuned_cascade)?;
     paper.sensors.profile = SensorProfile::Truth;
+    tuned.sensors.profile = SensorProfile::Truth;
     stage("the paper scenario, truth sensors");
     out += &sim_table(
-        "Paper scenario, truth sensors (`quadctl sim --controllers adrc,fl,cascade,indi --sensors truth`):",
-        &fly_all(&paper)?,
+        &format!(
+            "Paper scenario, truth sensors (`quadctl sim --controllers adrc,fl,cascade,indi --sensors truth`; \
+             the tuned cascade: `{}`):",
+            a.tuned_cascade.display()
+        ),
+        &with_tuned(fly_all(&paper)?, &tuned)?,
     );
     paper.sensors.profile = SensorProfile::Paper;
+    tuned.sensors.profile = SensorProfile::Paper;
     stage("the paper scenario, paper sensors");
     out += "\n";
     out += &sim_table(
         "Paper scenario, `paper` sensors (estimator):",
-        &fly_all(&paper)?,
+        &with_tuned(fly_all(&paper)?, &tuned)?,
     );
+    // The margins and the campaign fly the tuned file as it is (its sensors: the paper's).
+    let tuned = Scenario::load(&a.tuned_cascade)?;
     let rv = Scenario::load(&a.real_vehicle)?;
     stage("the real vehicle");
     let mut rows = fly_all(&rv)?;
@@ -256,7 +303,7 @@ pub fn tables(a: &BaselinesArgs) -> Result<String> {
     );
     out += "\n";
     stage("loop margins at hover and their sweeps");
-    out += &margin_tables(&rv)?;
+    out += &margin_tables(&rv, &tuned)?;
     let base = Campaign::load(&a.campaign)?;
     let runs = a.runs.unwrap_or(base.spec.runs);
     let header = "| controller | success | lost | max error p50 / p95 / p99 / max (m) | RMS p50 / p95 (m) | saturated | force std (N) |\n|---|---:|---:|---|---|---:|---:|\n";
@@ -271,6 +318,20 @@ pub fn tables(a: &BaselinesArgs) -> Result<String> {
     for k in ControllerKind::ALL {
         if let Some(s) = all.get(k.name()) {
             out += &campaign_row(k.name(), s);
+        }
+        if k == ControllerKind::Cascade {
+            stage("the campaign, the tuned cascade");
+            let t = variant_on(
+                &base,
+                tuned.clone(),
+                &[ControllerKind::Cascade],
+                &[],
+                runs,
+                a.threads,
+            )?;
+            if let Some(s) = t.get(ControllerKind::Cascade.name()) {
+                out += &campaign_row(TUNED, s);
+            }
         }
     }
     stage("the campaign, INDI with its actuator model");
