@@ -1088,6 +1088,13 @@ pub fn dead_run_shm_files(t: &Tree, uid: u32, min_age: std::time::Duration) -> V
     let (shm_by_prefix, _) = iceoryx2_shm_files(t);
     let (held, _) = held_paths(t);
     let now = std::time::SystemTime::now();
+    let names: Vec<String> = t
+        .entries("dev/shm")
+        .unwrap_or_default()
+        .into_iter()
+        .filter(|(_, ty)| !ty.is_dir())
+        .map(|(name, _)| name)
+        .collect();
     let mut out = Vec::new();
     for (prefix, files) in &shm_by_prefix {
         let is_run = prefix.len() == 21
@@ -1098,12 +1105,10 @@ pub fn dead_run_shm_files(t: &Tree, uid: u32, min_age: std::time::Duration) -> V
             continue;
         }
         // Every file of the prefix, its global_mgmt marker too.
-        let paths: Vec<PathBuf> = t
-            .entries("dev/shm")
-            .unwrap_or_default()
-            .into_iter()
-            .filter(|(name, ty)| !ty.is_dir() && name.starts_with(prefix.as_str()))
-            .map(|(name, _)| t.path(&format!("dev/shm/{name}")))
+        let paths: Vec<PathBuf> = names
+            .iter()
+            .filter(|name| name.starts_with(prefix.as_str()))
+            .map(|name| t.path(&format!("dev/shm/{name}")))
             .collect();
         let settled = paths.iter().all(|p| {
             std::fs::symlink_metadata(p).is_ok_and(|m| {

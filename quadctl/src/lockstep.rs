@@ -473,17 +473,12 @@ impl Lockstep {
         if d.motor_in.accept(&cmd).is_ok() {
             self.forces = if cmd.mode() == Some(MotorMode::Disarmed) {
                 [0.0; 4]
+            } else if let Some(signal) = &self.input_signal {
+                let du = control_core::model::allocate(&self.params, &signal(t).into());
+                std::array::from_fn(|k| cmd.rotor_forces[k] + du[k])
             } else {
                 cmd.rotor_forces
             };
-            if let (Some(signal), false) =
-                (&self.input_signal, cmd.mode() == Some(MotorMode::Disarmed))
-            {
-                let du = control_core::model::allocate(&self.params, &signal(t).into());
-                for (f, d) in self.forces.iter_mut().zip(du) {
-                    *f += d;
-                }
-            }
         }
         out
     }

@@ -379,15 +379,11 @@ fn remove_run_files(run: &Value) {
         env.remove_files();
         std::thread::sleep(Duration::from_millis(100));
     }
-    let file_prefix = env.file_prefix();
-    let left: Vec<String> = std::fs::read_dir("/dev/shm")
-        .map(|rd| {
-            rd.flatten()
-                .map(|e| e.file_name().to_string_lossy().into_owned())
-                .filter(|n| n.starts_with(&file_prefix))
-                .collect()
-        })
-        .unwrap_or_default();
+    let left: Vec<std::path::PathBuf> = env
+        .files()
+        .into_iter()
+        .filter(|f| f.starts_with("/dev/shm"))
+        .collect();
     assert!(
         left.is_empty(),
         "the killed run left /dev/shm files: {left:?}"

@@ -408,31 +408,33 @@ impl Campaign {
                 vec![("mean".to_string(), toml::Value::Float(*mean))]
             }
         };
-        let alone = Self {
-            spec: Spec {
-                parameters: vec![p.clone()],
-                ..self.spec.clone()
-            },
-            base: self.base.clone(),
-            kinds: self.kinds.clone(),
+        // With the others at their draw, or parameter `i` alone on the base (a campaign of that
+        // one parameter); either way the edge goes into slot `at` of the draw `d`.
+        let owned;
+        let (campaign, mut d, at) = match others {
+            Some(d0) => (self, d0.clone(), i),
+            None => {
+                owned = Self {
+                    spec: Spec {
+                        parameters: vec![p.clone()],
+                        ..self.spec.clone()
+                    },
+                    base: self.base.clone(),
+                    kinds: self.kinds.clone(),
+                };
+                let d = Draw {
+                    index: 0,
+                    seed: 0,
+                    values: vec![toml::Value::Boolean(false)],
+                };
+                (&owned, d, 0)
+            }
         };
         for (field, v) in edges {
-            let context = || format!("parameters[{i}].{field} = {v} ({})", p.key);
-            match others {
-                Some(d0) => {
-                    let mut d = d0.clone();
-                    d.values[i] = v.clone();
-                    self.scenario(&d).with_context(context)?;
-                }
-                None => {
-                    let d = Draw {
-                        index: 0,
-                        seed: 0,
-                        values: vec![v.clone()],
-                    };
-                    alone.scenario(&d).with_context(context)?;
-                }
-            };
+            d.values[at] = v.clone();
+            campaign
+                .scenario(&d)
+                .with_context(|| format!("parameters[{i}].{field} = {v} ({})", p.key))?;
         }
         Ok(())
     }

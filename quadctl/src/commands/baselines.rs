@@ -257,7 +257,10 @@ pub fn tables(a: &BaselinesArgs) -> Result<String> {
     };
     let mut out = String::new();
     let mut paper = Scenario::paper();
-    let mut tuned = Scenario::load(&a.tuned_cascade)?;
+    // The margins and the campaign fly the tuned file as it is (its sensors: the paper's);
+    // the sim tables fly it with each table's sensors.
+    let tuned_file = Scenario::load(&a.tuned_cascade)?;
+    let mut tuned = tuned_file.clone();
     paper.sensors.profile = SensorProfile::Truth;
     tuned.sensors.profile = SensorProfile::Truth;
     stage("the paper scenario, truth sensors");
@@ -277,8 +280,7 @@ pub fn tables(a: &BaselinesArgs) -> Result<String> {
         "Paper scenario, `paper` sensors (estimator):",
         &with_tuned(fly_all(&paper)?, &tuned)?,
     );
-    // The margins and the campaign fly the tuned file as it is (its sensors: the paper's).
-    let tuned = Scenario::load(&a.tuned_cascade)?;
+    let tuned = tuned_file;
     let rv = Scenario::load(&a.real_vehicle)?;
     stage("the real vehicle");
     let mut rows = fly_all(&rv)?;

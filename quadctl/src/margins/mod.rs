@@ -61,11 +61,10 @@ pub struct ControllerMargins {
     /// The smallest lag margin over the channels (None where the scenario has a motor lag of
     /// its own, which a symmetric lag would replace, not add to).
     pub predicted_lag_s: Option<f64>,
-    /// First failing added delay / symmetric lag of the lockstep sweep (None: not flown, or
-    /// none up to the limit: see `swept`).
+    /// First failing added delay / symmetric lag of the lockstep sweep (None: not flown —
+    /// `MarginOptions::sweep` — or none up to the limit).
     pub failing_delay_s: Option<f64>,
     pub failing_lag_s: Option<f64>,
-    pub swept: bool,
     /// The measured loops, per channel.
     pub responses: Vec<(Channel, Vec<FrequencyPoint>)>,
 }
@@ -116,7 +115,6 @@ pub fn controller_margins(
         predicted_lag_s,
         failing_delay_s,
         failing_lag_s,
-        swept: o.sweep,
         responses,
     })
 }
@@ -158,7 +156,7 @@ pub fn table(rows: &[(String, ControllerMargins)], o: &MarginOptions) -> String 
         let lag = if m.predicted_lag_s.is_none() && m.failing_lag_s.is_none() {
             "— (the scenario's own lag)".to_string()
         } else {
-            check(m.predicted_lag_s, m.failing_lag_s, m.swept, o.max_lag_s)
+            check(m.predicted_lag_s, m.failing_lag_s, o.sweep, o.max_lag_s)
         };
         let _ = writeln!(
             t,
@@ -170,7 +168,7 @@ pub fn table(rows: &[(String, ControllerMargins)], o: &MarginOptions) -> String 
             check(
                 m.predicted_delay_s,
                 m.failing_delay_s,
-                m.swept,
+                o.sweep,
                 o.max_delay_s
             ),
         );
