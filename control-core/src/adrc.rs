@@ -10,7 +10,8 @@ use crate::controller::{
     OutputDerivatives,
 };
 use crate::eso::LinearEso;
-use crate::model;
+use crate::model::{self, FlState};
+use crate::snapshot::{Snapshot, Snapshotable};
 use nalgebra::Vector4;
 
 #[derive(Debug, Clone)]
@@ -131,17 +132,41 @@ impl Controller for AdrcController {
         self.input.state = Vector4::zeros();
     }
 
+    fn snapshot(&mut self, s: &mut Snapshot) {
+        self.core.snapshot(s);
+        match &mut self.position {
+            PositionEsos::Paper(e) => e.iter_mut().for_each(|x| x.snapshot(s)),
+            PositionEsos::Accel(e) => e.iter_mut().for_each(|x| x.snapshot(s)),
+        }
+        self.yaw_eso.snapshot(s);
+        s.matrix(&mut self.input.state);
+    }
+
     fn restart_in_flight(&mut self, m: &Measurement) {
         self.core.restart_from(m);
+        // The jerk the restarted thrust state gives on the measured rates: a vehicle that
+        // is still turning when the law takes over (up to the recovery envelope's 1 rad/s,
+        // ≈ 7 m/s³) had its ESOs start at zero jerk, and their correction of that mismatch
+        // kicked the disturbance estimate (b̂ ≈ 3000) and the vehicle over within 0.1 s.
+        let p = *self.core.params();
+        let (_, jerk) = model::nominal_position_derivatives(
+            &p,
+            &FlState {
+                euler: m.euler,
+                rates: m.rates,
+                zeta: self.core.thrust.zeta,
+                xi: self.core.thrust.xi,
+            },
+        );
         match &mut self.position {
             PositionEsos::Paper(e) => {
                 for (i, eso) in e.iter_mut().enumerate() {
-                    eso.reset_with(&[m.position[i], m.velocity[i], m.acceleration[i]]);
+                    eso.reset_with(&[m.position[i], m.velocity[i], m.acceleration[i], jerk[i]]);
                 }
             }
             PositionEsos::Accel(e) => {
                 for (i, eso) in e.iter_mut().enumerate() {
-                    eso.reset_with(&[m.acceleration[i]]);
+                    eso.reset_with(&[m.acceleration[i], jerk[i]]);
                 }
             }
         }

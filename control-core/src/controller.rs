@@ -6,6 +6,7 @@ use crate::config::{ConfigError, Design};
 use crate::extension::ThrustExtension;
 use crate::model::{self, VehicleParams};
 use crate::reference::{ReferenceShaper, ShapedReference};
+use crate::snapshot::{Snapshot, Snapshotable};
 use nalgebra::{Vector3, Vector4};
 
 /// What the controller knows of the vehicle at a sample. In lockstep mode this is the sampled
@@ -105,6 +106,9 @@ pub trait Controller {
     fn restart_in_flight(&mut self, measurement: &Measurement);
     /// One control sample. Allocation-free.
     fn step(&mut self, input: &ControlInput) -> ControlOutput;
+    /// Visits the law's dynamic state (observers, shapers, integrators, the dynamic
+    /// extension): the controller task's checkpoint. Allocation-free.
+    fn snapshot(&mut self, s: &mut Snapshot);
 }
 
 /// ψ̇ from the body rates (ZYX Euler kinematics), 0 at the pitch singularity.
@@ -128,6 +132,13 @@ pub struct OutputDerivatives {
 /// Largest |roll|, |pitch| used in the Δ-solve: Δ is singular at cφ = 0 and undefined at
 /// cθ = 0, so the solve never gets closer than this.
 const TILT_LIMIT: f64 = 1.4;
+
+impl Snapshotable for FlCore {
+    fn snapshot(&mut self, s: &mut Snapshot) {
+        self.shaper.snapshot(s);
+        self.thrust.snapshot(s);
+    }
+}
 
 #[derive(Debug, Clone)]
 pub struct FlCore {

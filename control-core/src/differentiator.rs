@@ -4,6 +4,7 @@
 //! held over the sample; the nonlinear one (ND, f_al) with fixed-step RK4 sub-steps.
 
 use crate::poles::char_poly;
+use crate::snapshot::{Snapshot, Snapshotable};
 use nalgebra::{Complex, DMatrix, SMatrix, SVector};
 use thiserror::Error;
 
@@ -181,6 +182,12 @@ impl<const N: usize> Differentiator<N> {
         }
         d[N - 1] = last;
         d
+    }
+}
+
+impl<const N: usize> Snapshotable for Differentiator<N> {
+    fn snapshot(&mut self, s: &mut Snapshot) {
+        s.matrix(&mut self.chi);
     }
 }
 

@@ -5,6 +5,7 @@
 //! predictive form costs a sample of phase and diverged in closed loop.
 
 use crate::poles::char_poly;
+use crate::snapshot::{Snapshot, Snapshotable};
 use nalgebra::{Complex, DMatrix, SMatrix, SVector};
 use thiserror::Error;
 
@@ -179,6 +180,13 @@ impl<const N: usize> LinearEso<N> {
             .iter()
             .map(|z| z.norm())
             .fold(0.0, f64::max)
+    }
+}
+
+impl<const N: usize> Snapshotable for LinearEso<N> {
+    fn snapshot(&mut self, s: &mut Snapshot) {
+        s.matrix(&mut self.z);
+        s.matrix(&mut self.zp);
     }
 }
 

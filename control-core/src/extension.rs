@@ -1,5 +1,6 @@
 //! The dynamic extension u1 = ζ, ζ' = ξ, ξ' = τ1: two integrator states owned by the
 //! controller. τ1 is held over a sample, so the update is exact.
+use crate::snapshot::{Snapshot, Snapshotable};
 
 #[derive(Debug, Clone, Copy)]
 pub struct ThrustExtension {
@@ -39,5 +40,11 @@ impl ThrustExtension {
             self.zeta = self.zeta_max;
             self.xi = self.xi.min(0.0);
         }
+    }
+}
+impl Snapshotable for ThrustExtension {
+    fn snapshot(&mut self, s: &mut Snapshot) {
+        s.f64(&mut self.zeta);
+        s.f64(&mut self.xi);
     }
 }

@@ -14,6 +14,7 @@
 
 use crate::config::ConfigError;
 use crate::model::{self, VehicleParams};
+use crate::snapshot::{Snapshot, Snapshotable};
 use nalgebra::{Vector3, Vector4};
 use serde::{Deserialize, Serialize};
 
@@ -355,6 +356,30 @@ impl Failsafe {
             phase: FailsafePhase::MotorsOff,
             thrust: 0.0,
         }
+    }
+}
+
+impl Snapshotable for Failsafe {
+    fn snapshot(&mut self, s: &mut Snapshot) {
+        s.bool(&mut self.active);
+        let mut phase = (self.phase == FailsafePhase::MotorsOff) as u64;
+        s.bounded(&mut phase, 2);
+        self.phase = if phase == 1 {
+            FailsafePhase::MotorsOff
+        } else {
+            FailsafePhase::Descent
+        };
+        for x in [
+            &mut self.elapsed,
+            &mut self.model_z,
+            &mut self.model_w,
+            &mut self.model_grounded_for,
+            &mut self.landed_for,
+            &mut self.last_thrust,
+        ] {
+            s.f64(x);
+        }
+        s.matrix(&mut self.attitude_integral);
     }
 }
 

@@ -7,6 +7,7 @@ use crate::controller::{
     ControlInput, ControlOutput, Controller, ControllerKind, FlCore, Measurement, OutputDerivatives,
 };
 use crate::model::{self, Aero, FlState};
+use crate::snapshot::{Snapshot, Snapshotable};
 use nalgebra::Vector4;
 
 #[derive(Debug, Clone)]
@@ -29,6 +30,10 @@ impl Controller for FlController {
 
     fn reset(&mut self, _m: &Measurement, setpoint: &Vector4<f64>) {
         self.core.reset(setpoint);
+    }
+
+    fn snapshot(&mut self, s: &mut Snapshot) {
+        self.core.snapshot(s);
     }
 
     fn restart_in_flight(&mut self, m: &Measurement) {

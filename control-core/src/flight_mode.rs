@@ -9,6 +9,8 @@
 //! after a descent, the counters) are the caller's. The table test below covers every mode
 //! against every input condition.
 
+use crate::snapshot::{Snapshot, Snapshotable};
+
 /// Why a failsafe is in progress (the most basic cause still present).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum FailsafeCause {
@@ -174,6 +176,18 @@ impl FlightMode {
         t
     }
 
+    /// A restarted controller resumed a state whose inputs end longer ago than the stale
+    /// limit: for that long nothing flew the law's commands (the plant flew its stale-command
+    /// action), as in a stale-IMU failsafe past its hold. The descent law levels the vehicle
+    /// and the law restarts on it once the attitude is in the recovery envelope.
+    pub fn after_restart_gap(&mut self) {
+        self.cause = Some(FailsafeCause::ImuStale);
+        self.hold_position = false;
+        self.fresh_streak = 0;
+        self.cycles = self.hold_cycles;
+        self.descended = true;
+    }
+
     /// What flies the vehicle this cycle (after [`FlightMode::transition`] and the caller's
     /// reaction to it).
     pub fn action(&mut self, m: &Means) -> Action {
@@ -204,6 +218,28 @@ impl FlightMode {
             self.descended = true;
             Action::Descend
         }
+    }
+}
+
+impl Snapshotable for FlightMode {
+    fn snapshot(&mut self, s: &mut Snapshot) {
+        let mut cause = match self.cause {
+            None => 0,
+            Some(FailsafeCause::ImuStale) => 1,
+            Some(FailsafeCause::GpsInvalid) => 2,
+            Some(FailsafeCause::DeadlineEscalation) => 3,
+        };
+        s.bounded(&mut cause, 4);
+        self.cause = match cause {
+            1 => Some(FailsafeCause::ImuStale),
+            2 => Some(FailsafeCause::GpsInvalid),
+            3 => Some(FailsafeCause::DeadlineEscalation),
+            _ => None,
+        };
+        s.bool(&mut self.descended);
+        s.bool(&mut self.hold_position);
+        s.u32(&mut self.fresh_streak);
+        s.u64(&mut self.cycles);
     }
 }
 

@@ -24,6 +24,7 @@ pub mod model;
 pub mod poles;
 pub mod reference;
 pub mod setpoint;
+pub mod snapshot;
 pub mod stall;
 
 pub use adrc::AdrcController;

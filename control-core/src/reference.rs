@@ -3,6 +3,7 @@
 
 use crate::config::{ConfigError, Design};
 use crate::differentiator::Differentiator;
+use crate::snapshot::{Snapshot, Snapshotable};
 use nalgebra::{SVector, Vector4};
 
 #[derive(Debug, Clone)]
@@ -92,5 +93,13 @@ impl ReferenceShaper {
             self.position[i].step(raw[i]);
         }
         self.yaw.step(raw[3]);
+    }
+}
+impl Snapshotable for ReferenceShaper {
+    fn snapshot(&mut self, s: &mut Snapshot) {
+        for d in &mut self.position {
+            d.snapshot(s);
+        }
+        self.yaw.snapshot(s);
     }
 }

@@ -22,9 +22,10 @@ pub use header::{Header, Message};
 pub use inbox::{Inbox, FUTURE_TOLERANCE_NS};
 pub use invalid::InvalidReason;
 pub use messages::{
-    BaroSample, ControllerMode, ControllerTelemetry, FailsafeReason, GpsSample, HealthStats,
-    ImuSample, MotorCommand, MotorMode, ProcessKind, RunControl, StateMeasurement, TruthState,
-    GPS_POS_VALID, GPS_VEL_VALID,
+    BaroSample, ControllerCheckpoint, ControllerMode, ControllerTelemetry, FailsafeReason,
+    GpsSample, HealthStats, ImuSample, MotorCommand, MotorMode, ProcessKind, RunControl,
+    StateMeasurement, TruthState, CHECKPOINT_VERSION, CHECKPOINT_WORDS, GPS_POS_VALID,
+    GPS_VEL_VALID,
 };
 pub use names::{NameError, ServiceNames, Topic};
 pub use runenv::{cleanup_dead_nodes, max_root_len, Role, RunEnv, RunEnvError};

@@ -621,3 +621,71 @@ mod tests {
         assert_eq!(ProcessKind::from_u8(4), None);
     }
 }
+
+/// Version of the checkpoint's word layout: bumped whenever the state visited changes, so a
+/// controller of another build refuses the checkpoint instead of misreading it.
+pub const CHECKPOINT_VERSION: u32 = 1;
+/// Capacity of a checkpoint (64-bit words): 32 KiB.
+pub const CHECKPOINT_WORDS: usize = 4096;
+
+/// The controller task's whole dynamic state after a cycle (controller → a restarted
+/// controller): estimator, observers, shapers, dynamic extension, failsafe and flight mode, as
+/// `control_core::snapshot` words. A controller started in place of a crashed one resumes from
+/// the newest one it validates.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("quad::ControllerCheckpoint")]
+pub struct ControllerCheckpoint {
+    /// `stamp_ns`: the cycle's scheduled instant.
+    pub header: Header,
+    pub version: u32,
+    /// Words of `words` in use.
+    pub len: u32,
+    /// Digest of the controller's configuration: a checkpoint is resumed only by a controller
+    /// configured the same way.
+    pub config_digest: u64,
+    /// The cycle's boundary index.
+    pub cycle_index: u64,
+    /// Stamp of the newest input the state includes (ns).
+    pub newest_input_ns: u64,
+    pub words: [u64; CHECKPOINT_WORDS],
+}
+
+impl ControllerCheckpoint {
+    pub const EMPTY: Self = Self {
+        header: Header {
+            run_id: 0,
+            seq: 0,
+            stamp_ns: 0,
+            publish_ns: 0,
+        },
+        version: CHECKPOINT_VERSION,
+        len: 0,
+        config_digest: 0,
+        cycle_index: 0,
+        newest_input_ns: 0,
+        words: [0; CHECKPOINT_WORDS],
+    };
+
+    /// The words in use.
+    pub fn state(&self) -> &[u64] {
+        &self.words[..(self.len as usize).min(CHECKPOINT_WORDS)]
+    }
+
+    fn check_payload(&self) -> Result<(), InvalidReason> {
+        if self.version != CHECKPOINT_VERSION {
+            return Err(InvalidReason::OutOfRange {
+                field: "checkpoint.version",
+                allowed: "this build's CHECKPOINT_VERSION",
+            });
+        }
+        if self.len as usize > CHECKPOINT_WORDS || self.len == 0 {
+            return Err(InvalidReason::OutOfRange {
+                field: "checkpoint.len",
+                allowed: "1..=4096 words",
+            });
+        }
+        Ok(())
+    }
+}
+impl_message!(ControllerCheckpoint, Topic::Checkpoint);

@@ -20,10 +20,11 @@ pub enum Topic {
     Control,
     Measured,
     Baro,
+    Checkpoint,
 }
 
 impl Topic {
-    pub const ALL: [Topic; 9] = [
+    pub const ALL: [Topic; 10] = [
         Topic::Truth,
         Topic::Imu,
         Topic::Gps,
@@ -33,6 +34,7 @@ impl Topic {
         Topic::Control,
         Topic::Measured,
         Topic::Baro,
+        Topic::Checkpoint,
     ];
 
     pub fn suffix(self) -> &'static str {
@@ -46,6 +48,7 @@ impl Topic {
             Topic::Control => "control",
             Topic::Measured => "measured",
             Topic::Baro => "baro",
+            Topic::Checkpoint => "checkpoint",
         }
     }
 }
@@ -68,7 +71,7 @@ pub enum NameError {
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct ServiceNames {
     prefix: String,
-    names: [String; 9],
+    names: [String; 10],
 }
 
 impl ServiceNames {
@@ -135,6 +138,9 @@ impl ServiceNames {
     pub fn baro(&self) -> &str {
         self.get(Topic::Baro)
     }
+    pub fn checkpoint(&self) -> &str {
+        self.get(Topic::Checkpoint)
+    }
 }
 
 #[cfg(test)]
@@ -153,6 +159,7 @@ mod tests {
         assert_eq!(n.control(), "run_42-a/control");
         assert_eq!(n.measured(), "run_42-a/measured");
         assert_eq!(n.baro(), "run_42-a/baro");
+        assert_eq!(n.checkpoint(), "run_42-a/checkpoint");
         for t in Topic::ALL {
             assert!(n.get(t).ends_with(t.suffix()));
             assert!(iceoryx2::prelude::ServiceName::new(n.get(t)).is_ok());

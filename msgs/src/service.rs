@@ -74,6 +74,12 @@ impl Topic {
                 subscriber_max_buffer_size: 8,
                 ..base
             },
+            // 32 KiB each: only the newest matters (a restarted controller's history sample).
+            Topic::Checkpoint => Qos {
+                subscriber_max_buffer_size: 2,
+                max_subscribers: 4,
+                ..base
+            },
         }
     }
 }

@@ -191,6 +191,26 @@ pub struct TaskStats {
 /// the control period as the command is. The samples keep the controller's own command.
 pub type InputSignal = Box<dyn Fn(f64) -> [f64; 4] + Send>;
 
+/// A controller process loss: at `at_s` the controller stops (no cycles, no commands, what is
+/// published to it meanwhile is lost but the newest sample of each topic, which a new
+/// subscriber gets as history), and `down_s` later a new instance starts, as the supervisor
+/// restarts it. It resumes the newest checkpoint the dead one published when `resume`, else
+/// cold-starts. Meanwhile the plant flies its stale-command action
+/// (`[realtime.stale_command]`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ControllerOutage {
+    pub at_s: f64,
+    pub down_s: f64,
+    pub resume: bool,
+}
+
+/// What became of a restart: resumed, or why not.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Restart {
+    pub at_s: f64,
+    pub resumed: Result<(), String>,
+}
+
 /// A lockstep run advanced one control sample at a time, so long runs (soaks) can stream
 /// their samples instead of keeping them.
 pub struct Lockstep {
@@ -210,6 +230,12 @@ pub struct Lockstep {
     /// GPS fixes the estimator accepted since the last call to `take_gps`.
     gps_marks: Vec<GpsMark>,
     input_signal: Option<InputSignal>,
+    /// Controller process losses still to come (by time), and the newest checkpoint.
+    outages: Vec<ControllerOutage>,
+    checkpoint: Option<Box<msgs::ControllerCheckpoint>>,
+    /// Stamp of the newest command the plant took (the stale-command policy).
+    command_ns: u64,
+    pub restarts: Vec<Restart>,
     done: bool,
     pub diverged_at: Option<f64>,
 }
@@ -285,6 +311,10 @@ impl Lockstep {
             forces: [params.hover_thrust() / 4.0; 4],
             gps_marks: Vec::new(),
             input_signal: None,
+            outages: Vec::new(),
+            checkpoint: None,
+            command_ns: SIM_START_NS,
+            restarts: Vec::new(),
             done: false,
             diverged_at: None,
             scenario: scenario.clone(),
@@ -347,6 +377,15 @@ impl Lockstep {
         self.input_signal = signal;
     }
 
+    /// Schedules controller process losses (replacing any before).
+    pub fn set_controller_outages(&mut self, mut outages: Vec<ControllerOutage>) {
+        outages.sort_by(|a, b| a.at_s.total_cmp(&b.at_s));
+        if !outages.is_empty() && self.checkpoint.is_none() {
+            self.checkpoint = Some(Box::new(msgs::ControllerCheckpoint::EMPTY));
+        }
+        self.outages = outages;
+    }
+
     /// GPS fixes the estimator accepted since the last call.
     pub fn take_gps(&mut self) -> Vec<GpsMark> {
         std::mem::take(&mut self.gps_marks)
@@ -390,7 +429,10 @@ impl Lockstep {
             });
             let mut produced = None;
             if j.is_multiple_of(self.ctrl_steps) {
-                let out = self.control_cycle(j, t);
+                let out = match self.outage_at(t) {
+                    Some(down) => self.dead_cycle(j, t, down),
+                    None => self.control_cycle(j, t),
+                };
                 let s = *self.plant.state();
                 let sample = task_sample(&self.params, &self.schedule, t, &s, &out);
                 let lost = vehicle_lost(
@@ -416,6 +458,102 @@ impl Lockstep {
                 return produced;
             }
         }
+    }
+
+    /// The outage under way at `t`: Some(true) while the controller is down, and the restart
+    /// (Some(false) once, then None) when it ends.
+    fn outage_at(&self, t: f64) -> Option<bool> {
+        let o = self.outages.first()?;
+        if t + 1e-9 < o.at_s {
+            None
+        } else {
+            Some(t + 1e-9 < o.at_s + o.down_s)
+        }
+    }
+
+    /// A control boundary with the controller down (`down`), or the one it restarts at: the
+    /// plant flies its stale-command policy, the dead process's subscriptions keep only the
+    /// newest sample (a new subscriber's history).
+    fn dead_cycle(&mut self, j: usize, t: f64, down: bool) -> CycleOutput {
+        if !down {
+            self.restart_controller(j, t);
+            return self.control_cycle(j, t);
+        }
+        let d = &mut self.drive;
+        keep_newest(&mut d.imu_q);
+        keep_newest(&mut d.gps_q);
+        keep_newest(&mut d.meas_q);
+        keep_newest(&mut d.baro_q);
+        d.fixes.clear();
+        let stale = self.scenario.realtime.stale_command.unwrap_or_default();
+        let now_ns = d.stamp_ns(j);
+        if now_ns.saturating_sub(self.command_ns) as f64 * 1e-6 > stale.after_ms {
+            self.forces = match stale.action {
+                plant_sim::command::StaleAction::Cut => [0.0; 4],
+                plant_sim::command::StaleAction::Hold => self.forces,
+                plant_sim::command::StaleAction::Hover => [self.params.hover_thrust() / 4.0; 4],
+            };
+        }
+        let mut out = d.last.unwrap_or_else(|| {
+            let mut o = CycleOutput {
+                command: MotorCommand::default(),
+                telemetry: msgs::ControllerTelemetry::default(),
+                input_age_ns: None,
+            };
+            o.telemetry.t = t;
+            o
+        });
+        out.command.rotor_forces = self.forces;
+        out
+    }
+
+    /// The supervisor's restart: a new controller task, resuming the newest checkpoint or
+    /// cold, with new inboxes.
+    fn restart_controller(&mut self, j: usize, t: f64) {
+        let Some(o) = (!self.outages.is_empty()).then(|| self.outages.remove(0)) else {
+            return;
+        };
+        let cfg = self.drive.task.config().clone();
+        let now_ns = self.drive.stamp_ns(j);
+        let imu = self.drive.imu_q.last().copied();
+        let resumed = match (&self.checkpoint, o.resume) {
+            (Some(c), true) => ControllerTask::resume(
+                cfg.clone(),
+                SIM_RUN_ID,
+                SIM_START_NS,
+                c,
+                now_ns,
+                imu.as_ref(),
+            )
+            .map_err(|e| e.to_string()),
+            _ => Err("no checkpoint (cold start)".to_string()),
+        };
+        let task = match resumed {
+            Ok(task) => {
+                self.restarts.push(Restart {
+                    at_s: t,
+                    resumed: Ok(()),
+                });
+                task
+            }
+            Err(e) => {
+                self.restarts.push(Restart {
+                    at_s: t,
+                    resumed: Err(e),
+                });
+                match ControllerTask::new(cfg, SIM_RUN_ID, SIM_START_NS, true) {
+                    Ok(task) => task,
+                    // The same configuration built the first task.
+                    Err(_) => return,
+                }
+            }
+        };
+        let d = &mut self.drive;
+        d.task = task;
+        d.imu_in = Inbox::new(SIM_RUN_ID);
+        d.gps_in = Inbox::new(SIM_RUN_ID);
+        d.meas_in = Inbox::new(SIM_RUN_ID);
+        d.baro_in = Inbox::new(SIM_RUN_ID);
     }
 
     /// The controller process's cycle at plant step `j` (a control boundary): drain what was
@@ -449,6 +587,12 @@ impl Lockstep {
         // Simulated time never misses a deadline.
         d.task.note_deadline(false);
         d.last = Some(out);
+        if let Some(c) = self.checkpoint.as_mut() {
+            // As the process publishes it, every cycle (an overflow leaves none to resume).
+            if d.task.checkpoint(c, index, scheduled, scheduled).is_err() {
+                c.len = 0;
+            }
+        }
         if d.task.counters.gps_used > gps_used {
             // The newest fix the estimator accepted (the soak's outage deadlines), at the raw
             // position the receiver reported (the plots).
@@ -471,6 +615,7 @@ impl Lockstep {
         let mut cmd = out.command;
         cmd.header.publish_ns = scheduled;
         if d.motor_in.accept(&cmd).is_ok() {
+            self.command_ns = scheduled;
             self.forces = if cmd.mode() == Some(MotorMode::Disarmed) {
                 [0.0; 4]
             } else if let Some(signal) = &self.input_signal {
@@ -481,6 +626,14 @@ impl Lockstep {
             };
         }
         out
+    }
+}
+
+/// A dead subscriber's buffer: only the newest sample survives (history of a new subscriber).
+fn keep_newest<M: Copy>(queue: &mut Vec<M>) {
+    if let Some(last) = queue.last().copied() {
+        queue.clear();
+        queue.push(last);
     }
 }
 

@@ -369,9 +369,11 @@ fn a_lasting_stuck_gps_failsafe_descends_at_the_commanded_rate() {
 /// (moments switch on at 10, 20 and 30 s): the vehicle must be back within 1 m of the
 /// reference 2.5 s after the loss, in every cell. Ignored because it does not hold yet: a
 /// loss that starts at the 20 s step (a 0.09 N·m pitch moment appears while the controller
-/// is blind) tilts the vehicle ~0.75 rad in 0.3 s, the failsafe's attitude PD (ω = 4 rad/s)
-/// takes ~1 s to level it, the estimate after blind flight is off (0.2 rad, 2 m/s, 0.9 m) and
-/// the law restarted on it loses the vehicle. docs/soak.md, "Not yet covered".
+/// is blind) tilts the vehicle ~0.75 rad in 0.3 s and the failsafe's attitude PD (ω = 4 rad/s)
+/// takes ~1 s to level it. The estimate after the loss is now right (0.014 rad: the outage is
+/// bridged on interpolated samples; holding the first sample after it gave 0.2 rad), but
+/// the vehicle has drifted 6 m from its reference at several m/s by then, and the law
+/// restarted there saturates within 0.1 s and loses it. docs/soak.md, "Not yet covered".
 #[test]
 #[ignore = "known failing: 6 of 48 cells (every kind, IMU loss at the 20 s disturbance step) lose the vehicle; see docs/soak.md"]
 fn imu_losses_across_the_disturbance_schedule_are_survived() {
@@ -406,4 +408,110 @@ fn imu_losses_across_the_disturbance_schedule_are_survived() {
     }
     eprintln!("{grid}{} of {cells} cells lost", lost.len());
     assert!(lost.is_empty(), "lost: {lost:?}");
+}
+
+/// A kill -9 of the controller process (200 ms until the supervisor's restart, the plant
+/// cutting the rotors after its 50 ms stale limit) at mission phases, flown by a task that
+/// resumes the dead one's checkpoint or by a cold start.
+fn controller_kill_run(t0: f64, down_s: f64, resume: bool) -> (Vec<Sample>, Lockstep) {
+    let cfg = SoakConfig {
+        duration_s: (t0 + 12.0).max(30.0),
+        seed: 7,
+        gps_jitter_s: 0.03,
+        gps_dropout: 0.0,
+        gps_outages: Vec::new(),
+        faults: FaultSchedule { faults: Vec::new() },
+        window_s: 10.0,
+        error_bound_m: 1.0,
+        fail_fast: false,
+    };
+    cfg.validate().expect("valid soak");
+    let mut scenario = cfg.scenario(&Scenario::paper());
+    scenario.sensors.profile = SensorProfile::Paper;
+    let mut sim = Lockstep::new(&scenario, ControllerKind::Adrc).expect("task");
+    if down_s > 0.0 {
+        sim.set_controller_outages(vec![quadctl::lockstep::ControllerOutage {
+            at_s: t0,
+            down_s,
+            resume,
+        }]);
+    }
+    let mut samples = Vec::new();
+    while let Some(s) = sim.next_sample() {
+        samples.push(s);
+    }
+    (samples, sim)
+}
+
+fn worst_after(samples: &[Sample], t: f64) -> f64 {
+    samples
+        .iter()
+        .filter(|s| s.t > t)
+        .map(Sample::tracking_error_m)
+        .fold(0.0, f64::max)
+}
+
+/// A kill -9 of the controller in flight (the supervisor restarts it 200 ms later; the plant
+/// cuts the rotors after its 50 ms stale limit, so the vehicle falls for 150 ms) at mission
+/// phases across the looped paper mission, paper sensors: the new instance resumes the dead
+/// one's checkpoint and is back within 1 m of the reference 3 s after the kill, never lost. A
+/// cold start at the same phases (printed beside) is what a user met: the estimator
+/// restarted level at the first fix, with the vehicle tilted against the wind, ran off.
+#[test]
+fn a_killed_controller_resumes_its_checkpoint_at_every_mission_phase() {
+    let mut table = String::new();
+    let mut failed = Vec::new();
+    for t0 in [5.0, 12.0, 15.0, 25.0, 30.0, 35.0, 40.0, 45.0, 50.0] {
+        let (samples, sim) = controller_kill_run(t0, 0.2, true);
+        let (cold, cold_sim) = controller_kill_run(t0, 0.2, false);
+        let resumed = sim.restarts.iter().all(|r| r.resumed.is_ok()) && sim.restarts.len() == 1;
+        let late = worst_after(&samples, t0 + 3.0);
+        table += &format!(
+            "kill at {t0} s: resumed {:?}, worst {:.2} m, after 3 s {late:.2} m; cold start: {}\n",
+            sim.restarts.first().map(|r| &r.resumed),
+            worst_after(&samples, t0),
+            match cold_sim.diverged_at {
+                Some(t) => format!("lost at {t:.2} s"),
+                None => format!("after 3 s {:.2} m", worst_after(&cold, t0 + 3.0)),
+            }
+        );
+        if !resumed || sim.diverged_at.is_some() || late.is_nan() || late >= 1.0 {
+            failed.push(t0);
+        }
+    }
+    eprintln!("{table}");
+    assert!(failed.is_empty(), "kills at {failed:?} s not survived");
+}
+
+/// The kills at the disturbance moment switches (10 and 20 s): the rotors are cut while a
+/// 0.09 N·m moment appears, the vehicle pitches ~1 rad before the restart, and the law
+/// restarted after the descent law levelled it (at several m/s, 6 m from its reference)
+/// saturates and loses it — the class of the IMU losses at 20 s above.
+#[test]
+#[ignore = "known failing: kills at the 10 s and 20 s disturbance switches lose the vehicle after the resume; see docs/soak.md"]
+fn a_controller_kill_at_a_disturbance_switch_is_survived() {
+    for t0 in [10.0, 20.0] {
+        let (samples, sim) = controller_kill_run(t0, 0.2, true);
+        assert_eq!(sim.diverged_at, None, "kill at {t0}");
+        assert!(worst_after(&samples, t0 + 3.0) < 1.0, "kill at {t0}");
+    }
+}
+
+/// A restart faster than the stale limit (20 ms, the plant still flying the last command):
+/// the resumed law is in step and the flight is the undisturbed one within a centimetre.
+#[test]
+fn a_fast_restart_resumes_without_a_bump() {
+    let (base, _) = controller_kill_run(25.0, 0.0, true);
+    let (samples, sim) = controller_kill_run(25.0, 0.02, true);
+    assert_eq!(sim.restarts.len(), 1);
+    assert_eq!(sim.restarts[0].resumed, Ok(()));
+    let c = sim.task_stats().counters;
+    assert_eq!((c.resumed, c.failsafe_entries), (1, 0), "{c:?}");
+    let diff = base
+        .iter()
+        .zip(&samples)
+        .map(|(a, b)| (a.tracking_error_m() - b.tracking_error_m()).abs())
+        .fold(0.0, f64::max);
+    eprintln!("fast restart: largest tracking difference {diff:.4} m");
+    assert!(diff < 0.01, "{diff} m");
 }

@@ -23,10 +23,12 @@ use control_core::failsafe::{Failsafe, FailsafeConfig, FailsafePhase, FailsafeSe
 use control_core::flight_mode::{Action, FailsafeCause, FlightMode, Inputs, Means};
 use control_core::model::VehicleParams;
 pub use control_core::setpoint::SetpointChange;
+use control_core::snapshot::{Snapshot, SnapshotError, Snapshotable};
 use control_core::stall::StallLedger;
 use msgs::{
-    BaroSample, ControllerMode, ControllerTelemetry, FailsafeReason, GpsSample, Header, ImuSample,
-    MotorCommand, MotorMode, StateMeasurement,
+    BaroSample, ControllerCheckpoint, ControllerMode, ControllerTelemetry, FailsafeReason,
+    GpsSample, Header, ImuSample, InvalidReason, Message, MotorCommand, MotorMode,
+    StateMeasurement,
 };
 use nalgebra::{Vector3, Vector4};
 use serde::{Deserialize, Serialize};
@@ -278,6 +280,96 @@ pub struct TaskCounters {
     pub baro_used: u64,
     pub baro_refused: u64,
     pub measurements_used: u64,
+    /// 1 when this instance resumed a crashed one's checkpoint.
+    pub resumed: u64,
+}
+
+/// Why a restarted controller did not resume a checkpoint (it then cold-starts: the estimator
+/// from the next GPS fix, the law on the moving vehicle).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ResumeError {
+    #[error("controller configuration: {0}")]
+    Config(#[from] ConfigError),
+    #[error("checkpoint refused: {0}")]
+    Invalid(InvalidReason),
+    #[error(
+        "checkpoint is of another configuration (digest {got:#x}, this controller's {expected:#x})"
+    )]
+    OtherConfig { got: u64, expected: u64 },
+    #[error("checkpoint is {age_s:.3} s old (allowed: <= reinit_after_s = {max_s} s)")]
+    TooOld { age_s: f64, max_s: f64 },
+    #[error("checkpoint state: {0}")]
+    State(#[from] SnapshotError),
+    #[error("checkpoint attitude disagrees with the fresh IMU's magnetometer by {angle_rad:.2} rad (allowed: <= {max_rad} rad)")]
+    Inconsistent { angle_rad: f64, max_rad: f64 },
+}
+
+/// Largest angle between the resumed attitude's prediction of the magnetic field and what the
+/// fresh IMU's magnetometer reads (rad): the vehicle turns during the restart (200 ms at up to
+/// ~1.5 rad/s under the paper's moments) and the magnetometer is noisy; a checkpoint of another
+/// vehicle or a corrupted one is off by far more.
+pub const RESUME_MAG_TOLERANCE_RAD: f64 = 0.5;
+
+/// FNV-1a of the configuration's JSON: what a checkpoint must have been made with.
+pub fn config_digest(cfg: &ControllerTaskConfig) -> u64 {
+    let text = serde_json::to_vec(cfg).unwrap_or_default();
+    text.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
+        (h ^ *b as u64).wrapping_mul(0x0000_0100_0000_01b3)
+    })
+}
+
+fn header_words(s: &mut Snapshot, h: &mut Header) {
+    s.u64(&mut h.seq);
+    s.u64(&mut h.stamp_ns);
+    s.u64(&mut h.publish_ns);
+}
+
+fn imu_words(s: &mut Snapshot, m: &mut ImuSample) {
+    header_words(s, &mut m.header);
+    s.f64s(&mut m.gyro);
+    s.f64s(&mut m.accel);
+    s.f64s(&mut m.mag);
+}
+
+fn gps_words(s: &mut Snapshot, m: &mut GpsSample) {
+    header_words(s, &mut m.header);
+    s.f64s(&mut m.pos_ned);
+    s.f64s(&mut m.vel_ned);
+    let mut v = m.valid as u64;
+    s.bounded(&mut v, 4);
+    m.valid = v as u8;
+}
+
+fn measured_words(s: &mut Snapshot, m: &mut StateMeasurement) {
+    header_words(s, &mut m.header);
+    s.f64s(&mut m.position);
+    s.f64s(&mut m.velocity);
+    s.f64s(&mut m.euler);
+    s.f64s(&mut m.rates);
+    s.f64s(&mut m.acceleration);
+}
+
+fn measurement_words(s: &mut Snapshot, m: &mut Measurement) {
+    s.matrix(&mut m.position);
+    s.matrix(&mut m.velocity);
+    s.matrix(&mut m.euler);
+    s.matrix(&mut m.rates);
+    s.matrix(&mut m.acceleration);
+}
+
+fn output_words(s: &mut Snapshot, o: &mut ControlOutput) {
+    s.f64s(&mut o.rotor_forces);
+    s.matrix(&mut o.u);
+    s.matrix(&mut o.tau);
+    s.matrix(&mut o.nu);
+    s.matrix(&mut o.b_used);
+    for p in &mut o.reference.position {
+        s.matrix(p);
+    }
+    s.matrix(&mut o.reference.yaw);
+    s.f64(&mut o.zeta);
+    s.f64(&mut o.xi);
+    s.bool(&mut o.saturated);
 }
 
 /// How fresh the cycle's inputs are.
@@ -357,6 +449,11 @@ pub struct ControllerTask {
     /// Host stalls of the controller: their time is not held against the inputs' age.
     stalls: StallLedger,
     seq: u64,
+    /// Digest of `cfg`, stamped on every checkpoint.
+    digest: u64,
+    /// Resumed from a checkpoint whose inputs end this long before the first new ones: the
+    /// gap is decided at the first law step (ns of the newest input in the checkpoint).
+    resumed_from_ns: Option<u64>,
     /// Gate rejections (IMU, GPS) of estimators a re-initialization replaced.
     pub counters: TaskCounters,
 }
@@ -424,9 +521,160 @@ impl ControllerTask {
             cycles_without_input: 0,
             stalls: StallLedger::new(period_ns),
             seq: 0,
+            digest: config_digest(&cfg),
+            resumed_from_ns: None,
             counters: TaskCounters::default(),
             cfg,
         })
+    }
+
+    /// Writes the task's whole dynamic state after the cycle of `index` (scheduled at
+    /// `scheduled_ns`) into `out`. Allocation-free: a cycle's cost, on the real-time path.
+    pub fn checkpoint(
+        &mut self,
+        out: &mut ControllerCheckpoint,
+        index: u64,
+        scheduled_ns: u64,
+        publish_ns: u64,
+    ) -> Result<(), SnapshotError> {
+        out.header = Header::new(
+            self.run_id,
+            self.seq.saturating_sub(1),
+            scheduled_ns.max(1),
+            publish_ns,
+        );
+        out.version = msgs::CHECKPOINT_VERSION;
+        out.config_digest = self.digest;
+        out.cycle_index = index;
+        out.newest_input_ns = self.newest_input_ns.unwrap_or(0);
+        let mut s = Snapshot::save(&mut out.words);
+        self.snapshot_state(&mut s);
+        let len = s.finish();
+        out.len = len.as_ref().map_or(0, |n| *n as u32);
+        len.map(|_| ())
+    }
+
+    /// A controller started in place of a crashed one, resuming its checkpoint `ckpt` at
+    /// `now_ns`: validated (run id, version, configuration digest, age within `reinit_after_s`,
+    /// every number finite, the attitude consistent with the fresh IMU sample `imu`) and
+    /// loaded. Not on the real-time path (it builds the task); on an error the caller
+    /// cold-starts with `ControllerTask::new(.., restarted = true)`.
+    pub fn resume(
+        cfg: ControllerTaskConfig,
+        run_id: u64,
+        start_ns: u64,
+        ckpt: &ControllerCheckpoint,
+        now_ns: u64,
+        imu: Option<&ImuSample>,
+    ) -> Result<Self, ResumeError> {
+        let mut task = Self::new(cfg, run_id, start_ns, true)?;
+        ckpt.validate(run_id).map_err(ResumeError::Invalid)?;
+        if ckpt.config_digest != task.digest {
+            return Err(ResumeError::OtherConfig {
+                got: ckpt.config_digest,
+                expected: task.digest,
+            });
+        }
+        let age_s = now_ns.saturating_sub(ckpt.newest_input_ns) as f64 * 1e-9;
+        let max_s = task.cfg.reinit_after_s;
+        if ckpt.newest_input_ns == 0 || age_s > max_s {
+            return Err(ResumeError::TooOld { age_s, max_s });
+        }
+        let mut s = Snapshot::load(ckpt.state());
+        task.snapshot_state(&mut s);
+        s.finish()?;
+        if let (Some(e), Some(imu)) = (task.estimator.as_ref(), imu) {
+            let m = Vector3::from(imu.mag);
+            let f = Vector3::from(task.cfg.mag_field_ned);
+            if m.norm() > 1e-3 && f.norm() > 1e-3 {
+                let euler = e
+                    .output(task.seconds(imu.header.stamp_ns))
+                    .measurement
+                    .euler;
+                let r = nalgebra::Rotation3::from_euler_angles(euler[0], euler[1], euler[2]);
+                let angle = (r * m).angle(&f);
+                if angle.is_nan() || angle > RESUME_MAG_TOLERANCE_RAD {
+                    return Err(ResumeError::Inconsistent {
+                        angle_rad: angle,
+                        max_rad: RESUME_MAG_TOLERANCE_RAD,
+                    });
+                }
+            }
+        }
+        task.restarted = true;
+        task.resumed_from_ns = task.newest_input_ns;
+        task.counters.resumed = 1;
+        Ok(task)
+    }
+
+    /// Every field of the dynamic state, in a fixed order (`CHECKPOINT_VERSION` names it).
+    fn snapshot_state(&mut self, s: &mut Snapshot) {
+        self.ctrl.snapshot(s);
+        if let Some(e) = self.estimator.as_mut() {
+            e.snapshot(s);
+        }
+        self.failsafe.snapshot(s);
+        self.mode.snapshot(s);
+        s.bool(&mut self.started);
+        s.bool(&mut self.needs_reinit);
+        s.u64(&mut self.resume_ns);
+        s.opt_u64(&mut self.newest_input_ns);
+        s.option(&mut self.newest_imu, ImuSample::default(), imu_words);
+        s.option(&mut self.newest_gps, GpsSample::default(), gps_words);
+        s.option(&mut self.newest_good_gps, GpsSample::default(), gps_words);
+        s.option(
+            &mut self.newest_measured,
+            StateMeasurement::default(),
+            measured_words,
+        );
+        s.option(
+            &mut self.last_good,
+            Measurement::default(),
+            measurement_words,
+        );
+        s.bool(&mut self.escalated);
+        s.u32(&mut self.clean_cycles);
+        let blank = self.blank_output();
+        s.option(&mut self.last_out, blank, output_words);
+        s.option(&mut self.position_hold, Vector4::zeros(), |s, v| {
+            s.matrix(v)
+        });
+        s.matrix(&mut self.trim_torque);
+        s.u64(&mut self.next_instant);
+        s.opt_u64(&mut self.last_step);
+        s.u64(&mut self.cycles_without_input);
+        s.u64(&mut self.seq);
+        if s.is_loading() {
+            let run = self.run_id;
+            for h in [
+                self.newest_imu.as_mut().map(|m| &mut m.header),
+                self.newest_gps.as_mut().map(|m| &mut m.header),
+                self.newest_good_gps.as_mut().map(|m| &mut m.header),
+                self.newest_measured.as_mut().map(|m| &mut m.header),
+            ]
+            .into_iter()
+            .flatten()
+            {
+                h.run_id = run;
+            }
+        }
+    }
+
+    fn blank_output(&self) -> ControlOutput {
+        ControlOutput {
+            rotor_forces: [0.0; 4],
+            u: Vector4::zeros(),
+            tau: Vector4::zeros(),
+            nu: Vector4::zeros(),
+            b_used: Vector4::zeros(),
+            reference: control_core::reference::ShapedReference {
+                position: [nalgebra::SVector::zeros(); 3],
+                yaw: nalgebra::SVector::zeros(),
+            },
+            zeta: 0.0,
+            xi: 0.0,
+            saturated: false,
+        }
     }
 
     fn build_estimator(
@@ -604,14 +852,18 @@ impl ControllerTask {
                 && gap as f64 * 1e-9 <= self.cfg.reinit_after_s
                 && !self.needs_reinit
             {
-                // A short outage: carry the estimator across it on the new sample held back
-                // over the missing instants (its covariance grows as it should), so the next
-                // fixes pass the innovation gate. The held copies repeat the sample on
-                // purpose: the gate's frozen rule does not apply to them.
+                // A short outage: carry the estimator across it on samples interpolated
+                // between the last good one and this one at the missing instants (its
+                // covariance grows as it should), so the next fixes pass the innovation gate.
+                // Linear in the rates is exact for a constant angular acceleration, which is
+                // what a disturbance moment that steps while the controller is blind gives
+                // (the failsafe holds the rotor forces): holding the new sample back over
+                // the gap instead integrated its end rate over all of it, and the attitude
+                // came out of a 0.3 s loss 0.2 rad off. The gate's frozen rule does not
+                // apply to these samples.
                 let mut t = prev.header.stamp_ns + self.period_ns;
                 while t + self.period_ns / 2 < s.header.stamp_ns {
-                    let mut held = *s;
-                    held.header.stamp_ns = t;
+                    let held = interpolate_imu(&prev, s, t);
                     let r = self.imu_reading(&held);
                     if let Some(e) = self.estimator.as_mut() {
                         e.on_imu_held(&r);
@@ -799,6 +1051,7 @@ impl ControllerTask {
         let index = inp.index;
         let t = index as f64 * self.period_s;
         let steps_before = self.counters.law_steps;
+        self.bridge_resume(inp);
         // The law follows the data also during a failsafe (its output is not applied then):
         // after a short outage it is still in step with the vehicle, and the samples of the
         // outage, when they arrive late, are caught up in order.
@@ -818,6 +1071,46 @@ impl ControllerTask {
         let action = self.decide_mode(&c);
         let (forces, mode, motor_mode) = self.fly(action, &c);
         self.report_cycle(inp, &c, forces, mode, motor_mode)
+    }
+
+    /// The first inputs after a resume: the control instants of the restart gap had no data
+    /// in this process and are skipped (the estimator bridges the gap on its first sample).
+    /// If the gap was longer than the stale limit the plant flew its stale-command action,
+    /// not the law's commands: the law's observers no longer match the vehicle (restarting it
+    /// at once on a vehicle the rotor cut had set tumbling commanded ±250 N). That is a
+    /// stale-IMU failsafe past its hold: the descent law levels the vehicle on the resumed
+    /// estimate, and the law restarts on it in the recovery envelope, keeping what the
+    /// estimator knows (what a cold start loses). A short gap leaves the law in step.
+    fn bridge_resume(&mut self, inp: &CycleInput) {
+        let Some(from) = self.resumed_from_ns else {
+            return;
+        };
+        let first = match self.cfg.source {
+            MeasurementSource::Estimator => inp.imu.first().map(|m| m.header.stamp_ns),
+            MeasurementSource::Truth => inp.measured.first().map(|m| m.header.stamp_ns),
+        };
+        let Some(first) = first.filter(|f| *f > from) else {
+            return;
+        };
+        self.resumed_from_ns = None;
+        let first_instant = first
+            .saturating_sub(self.start_ns)
+            .div_ceil(self.period_ns.max(1));
+        if first_instant > self.next_instant {
+            self.counters.instants_skipped += first_instant - self.next_instant;
+            self.next_instant = first_instant;
+        }
+        if first - from > self.stale_ns && !self.mode.descended() {
+            self.mode.after_restart_gap();
+            let (z, w) = self
+                .last_good
+                .map_or((self.cfg.initial_position[2], 0.0), |m| {
+                    (m.position[2], m.velocity[2])
+                });
+            self.failsafe.engage(z, w);
+            self.counters.failsafe_entries += 1;
+            self.counters.entries_imu_stale += 1;
+        }
     }
 
     /// Feeds the cycle's inputs in the sensors process's order (GPS before IMU, by publication)
@@ -1199,6 +1492,24 @@ impl ControllerTask {
         self.started = true;
         self.counters.law_resets = self.counters.law_resets.wrapping_add(1);
     }
+}
+
+/// The IMU sample at `stamp_ns` between `a` and `b` (stamps in order), linear in every
+/// channel.
+fn interpolate_imu(a: &ImuSample, b: &ImuSample, stamp_ns: u64) -> ImuSample {
+    let (ta, tb) = (a.header.stamp_ns, b.header.stamp_ns);
+    let w = if tb > ta {
+        (stamp_ns.saturating_sub(ta) as f64 / (tb - ta) as f64).clamp(0.0, 1.0)
+    } else {
+        1.0
+    };
+    let lerp = |x: [f64; 3], y: [f64; 3]| std::array::from_fn(|i| x[i] + (y[i] - x[i]) * w);
+    let mut s = *b;
+    s.header.stamp_ns = stamp_ns;
+    s.gyro = lerp(a.gyro, b.gyro);
+    s.accel = lerp(a.accel, b.accel);
+    s.mag = lerp(a.mag, b.mag);
+    s
 }
 
 fn finite_or(v: f64, d: f64) -> f64 {
@@ -1593,7 +1904,7 @@ mod catch_up_tests {
     use super::*;
 
     /// IMU (every cycle) and GPS (every 10th) of a vehicle hovering with a small wobble.
-    fn inputs(k: u64) -> (ImuSample, Option<GpsSample>) {
+    pub(crate) fn inputs(k: u64) -> (ImuSample, Option<GpsSample>) {
         let w = (k as f64 * 0.37).sin() * 0.05;
         let imu = ImuSample {
             header: Header::new(1, k, T0 + k * P, T0 + k * P + 300_000),
@@ -1652,5 +1963,131 @@ mod catch_up_tests {
                 assert!((a[i] - b[i]).abs() < 1e-9, "{a:?} vs {b:?}");
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod checkpoint_tests {
+    use super::catch_up_tests::inputs;
+    use super::tests::{config, input, T0};
+    use super::*;
+
+    /// Flies `n` cycles on the test inputs from cycle `from`.
+    fn fly(task: &mut ControllerTask, from: u64, n: u64) -> Vec<CycleOutput> {
+        (from..from + n)
+            .map(|k| {
+                let (imu, gps) = inputs(k);
+                let imu = [imu];
+                let gps: Vec<GpsSample> = gps.into_iter().collect();
+                let mut inp = input(k, &[]);
+                inp.imu = &imu;
+                inp.gps = &gps;
+                task.cycle(&inp)
+            })
+            .collect()
+    }
+
+    fn flown() -> (ControllerTask, Box<ControllerCheckpoint>) {
+        let mut task =
+            ControllerTask::new(config(MeasurementSource::Estimator), 1, T0, false).expect("task");
+        fly(&mut task, 0, 40);
+        let mut c = Box::new(ControllerCheckpoint::EMPTY);
+        task.checkpoint(
+            &mut c,
+            39,
+            T0 + 39 * task.period_ns(),
+            T0 + 39 * task.period_ns(),
+        )
+        .expect("fits");
+        (task, c)
+    }
+
+    /// A controller resumed from the checkpoint of the cycle before flies the next cycles
+    /// exactly as the one that made it: every command bit for bit. Any state the checkpoint
+    /// missed would show here.
+    #[test]
+    fn a_resumed_controller_flies_on_bit_for_bit() {
+        let (mut task, c) = flown();
+        assert!(
+            c.len > 100 && (c.len as usize) < msgs::CHECKPOINT_WORDS,
+            "{}",
+            c.len
+        );
+        let now = T0 + 40 * task.period_ns();
+        let (imu, _) = inputs(40);
+        let mut resumed = ControllerTask::resume(
+            config(MeasurementSource::Estimator),
+            1,
+            T0,
+            &c,
+            now,
+            Some(&imu),
+        )
+        .expect("resumes");
+        assert_eq!(resumed.counters.resumed, 1);
+        let a = fly(&mut task, 40, 30);
+        let b = fly(&mut resumed, 40, 30);
+        for (k, (x, y)) in a.iter().zip(&b).enumerate() {
+            assert_eq!(x.command.rotor_forces, y.command.rotor_forces, "cycle {k}");
+            assert_eq!(x.command.header.seq, y.command.header.seq, "cycle {k}");
+            assert_eq!(x.telemetry.mode, y.telemetry.mode, "cycle {k}");
+        }
+    }
+
+    #[test]
+    fn a_checkpoint_that_does_not_fit_is_refused_with_the_reason() {
+        let (_, c) = flown();
+        let (imu, _) = inputs(40);
+        let now = T0 + 40 * 10_000_000;
+        let resume = |c: &ControllerCheckpoint, now: u64, imu: Option<&ImuSample>| {
+            ControllerTask::resume(config(MeasurementSource::Estimator), 1, T0, c, now, imu)
+                .map(|_| ())
+        };
+        assert_eq!(resume(&c, now, Some(&imu)), Ok(()));
+        // Another run.
+        let mut other = c.clone();
+        other.header.run_id = 2;
+        assert!(matches!(
+            resume(&other, now, Some(&imu)),
+            Err(ResumeError::Invalid(InvalidReason::WrongRunId { .. }))
+        ));
+        // Another configuration.
+        let mut cfg = config(MeasurementSource::Estimator);
+        cfg.failsafe.descent_rate_mps = 0.7;
+        let e = ControllerTask::resume(cfg, 1, T0, &c, now, Some(&imu)).map(|_| ());
+        assert!(matches!(e, Err(ResumeError::OtherConfig { .. })), "{e:?}");
+        // Too old: beyond reinit_after_s (1 s).
+        let e = resume(&c, now + 2_000_000_000, Some(&imu));
+        assert!(matches!(e, Err(ResumeError::TooOld { .. })), "{e:?}");
+        // A NaN anywhere in the state, a word missing.
+        // (The last f64 is the trim torque's yaw, before five words of integers.)
+        for at in [0usize, 5, c.len as usize / 2, c.len as usize - 6] {
+            let mut bad = c.clone();
+            bad.words[at] = f64::NAN.to_bits();
+            let e = resume(&bad, now, Some(&imu));
+            assert!(matches!(e, Err(ResumeError::State(_))), "word {at}: {e:?}");
+        }
+        let mut short = c.clone();
+        short.len -= 1;
+        let e = resume(&short, now, Some(&imu));
+        assert!(matches!(e, Err(ResumeError::State(_))), "{e:?}");
+        // The fresh IMU's magnetometer says the vehicle is turned half around.
+        let mut turned = imu;
+        turned.mag = [-0.5, 0.0, 0.866];
+        let e = resume(&c, now, Some(&turned));
+        assert!(matches!(e, Err(ResumeError::Inconsistent { .. })), "{e:?}");
+        // The messages' own check: version and length.
+        let mut v = c.clone();
+        v.version += 1;
+        assert!(matches!(
+            resume(&v, now, Some(&imu)),
+            Err(ResumeError::Invalid(_))
+        ));
+        let mut l = c.clone();
+        l.len = 0;
+        assert!(matches!(
+            resume(&l, now, Some(&imu)),
+            Err(ResumeError::Invalid(_))
+        ));
     }
 }

@@ -20,6 +20,7 @@ pub use config::{CascadeConfig, CascadeGains};
 use crate::config::{ConfigError, Design};
 use crate::controller::{ControlInput, ControlOutput, Controller, ControllerKind, Measurement};
 use crate::reference::ReferenceShaper;
+use crate::snapshot::{Snapshot, Snapshotable};
 use attitude::{body_z_to_attitude, AttitudeControl};
 use nalgebra::{UnitQuaternion, Vector3, Vector4};
 use position::PositionControl;
@@ -69,6 +70,15 @@ impl Controller for CascadeController {
     fn reset(&mut self, _m: &Measurement, setpoint: &Vector4<f64>) {
         self.shaper.reset(setpoint);
         self.reset_loops();
+    }
+
+    fn snapshot(&mut self, s: &mut Snapshot) {
+        self.shaper.snapshot(s);
+        self.position.snapshot(s);
+        self.rate.snapshot(s);
+        for a in &mut self.saturation {
+            a.snapshot(s);
+        }
     }
 
     fn restart_in_flight(&mut self, m: &Measurement) {

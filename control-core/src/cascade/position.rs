@@ -7,6 +7,7 @@
 //! acceleration (gain 2/P).
 
 use super::config::CascadeGains;
+use crate::snapshot::{Snapshot, Snapshotable};
 use nalgebra::Vector3;
 
 /// What the velocity loop decided at one sample.
@@ -131,6 +132,12 @@ impl PositionControl {
             body_z,
             collective,
         }
+    }
+}
+
+impl Snapshotable for PositionControl {
+    fn snapshot(&mut self, s: &mut Snapshot) {
+        s.matrix(&mut self.vel_int);
     }
 }
 

@@ -4,6 +4,7 @@
 //! mixer saturated on the previous sample.
 
 use super::config::CascadeGains;
+use crate::snapshot::{Snapshot, Snapshotable};
 use nalgebra::Vector3;
 
 /// Saturation the mixer reported for one axis: the torque demand could not be met upward or
@@ -81,6 +82,21 @@ impl RateControl {
             }
         }
         torque
+    }
+}
+
+impl Snapshotable for RateControl {
+    fn snapshot(&mut self, s: &mut Snapshot) {
+        s.matrix(&mut self.integral);
+        s.option(&mut self.last_rates, Vector3::zeros(), |s, v| s.matrix(v));
+        s.matrix(&mut self.accel);
+    }
+}
+
+impl Snapshotable for AxisSaturation {
+    fn snapshot(&mut self, s: &mut Snapshot) {
+        s.bool(&mut self.positive);
+        s.bool(&mut self.negative);
     }
 }
 

@@ -7,6 +7,7 @@
 //!   correction is used: the accelerometer must not steer the heading.
 //! - Heading: the tilt-compensated magnetometer against the known NED field direction.
 
+use crate::snapshot::{Snapshot, Snapshotable};
 use nalgebra::{UnitQuaternion, Vector3};
 
 #[derive(Debug, Clone)]
@@ -128,6 +129,29 @@ impl AttitudeFilter {
         self.last_correction = e_body;
         let omega = gyro - self.gyro_bias + e_body;
         self.q *= UnitQuaternion::from_scaled_axis(omega * dt);
+    }
+}
+
+impl Snapshotable for AttitudeFilter {
+    fn snapshot(&mut self, s: &mut Snapshot) {
+        let c = self.q.as_ref().coords;
+        let mut q = [c[0], c[1], c[2], c[3]];
+        s.f64s(&mut q);
+        if s.is_loading() && !s.faulted() {
+            let raw = nalgebra::Quaternion::new(q[3], q[0], q[1], q[2]);
+            if (raw.norm() - 1.0).abs() > 1e-6 {
+                s.refuse("attitude quaternion (not of unit norm)");
+            } else {
+                // As saved, not renormalized: a resumed filter continues bit for bit.
+                self.q = UnitQuaternion::new_unchecked(raw);
+            }
+        }
+        s.matrix(&mut self.gyro_bias);
+        if self.gyro_bias.iter().any(|b| b.abs() > MAX_GYRO_BIAS) {
+            s.refuse("gyro bias (beyond its bound)");
+        }
+        s.matrix(&mut self.last_correction);
+        s.bool(&mut self.learn_bias);
     }
 }
 

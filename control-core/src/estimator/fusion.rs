@@ -8,6 +8,7 @@ use super::hybrid_observer::{BaroTuning, BaroVerdict, GpsVerdict, HybridObserver
 use super::readings::{BaroReading, GpsReading, ImuReading};
 use crate::config::ConfigError;
 use crate::controller::Measurement;
+use crate::snapshot::{Snapshot, Snapshotable};
 use nalgebra::Vector3;
 use serde::Serialize;
 
@@ -293,5 +294,24 @@ impl Estimator {
             gyro_bias: *self.attitude.gyro_bias(),
             accel_bias_ned: self.observer.bias(),
         }
+    }
+}
+
+fn reading(s: &mut Snapshot, r: &mut ImuReading) {
+    s.f64(&mut r.stamp);
+    s.matrix(&mut r.gyro);
+    s.matrix(&mut r.accel);
+    s.matrix(&mut r.mag);
+}
+
+impl Snapshotable for Estimator {
+    fn snapshot(&mut self, s: &mut Snapshot) {
+        self.attitude.snapshot(s);
+        self.observer.snapshot(s);
+        self.gate.snapshot(s);
+        s.option(&mut self.last_imu, ImuReading::default(), reading);
+        s.f64(&mut self.t0);
+        s.f64_or_infinite(&mut self.suspect_until);
+        s.u32(&mut self.gated_in_row);
     }
 }

@@ -2,6 +2,7 @@
 //! physical range, non-monotonic and duplicate stamps are rejected and counted.
 
 use super::readings::{BaroReading, GpsReading, ImuReading};
+use crate::snapshot::{Snapshot, Snapshotable};
 use nalgebra::Vector3;
 use serde::Serialize;
 
@@ -214,6 +215,47 @@ impl SampleGate {
             return false;
         }
         true
+    }
+}
+
+impl Snapshotable for RejectCounts {
+    fn snapshot(&mut self, s: &mut Snapshot) {
+        for c in [
+            &mut self.non_finite,
+            &mut self.out_of_range,
+            &mut self.non_monotonic,
+            &mut self.duplicate,
+            &mut self.stale,
+            &mut self.innovation,
+            &mut self.frozen,
+            &mut self.saturated,
+        ] {
+            s.u64(c);
+        }
+    }
+}
+
+fn pair(s: &mut Snapshot, v: &mut Option<(Vector3<f64>, Vector3<f64>)>) {
+    s.option(v, (Vector3::zeros(), Vector3::zeros()), |s, (a, b)| {
+        s.matrix(a);
+        s.matrix(b);
+    });
+}
+
+impl Snapshotable for SampleGate {
+    fn snapshot(&mut self, s: &mut Snapshot) {
+        s.opt_f64(&mut self.last_imu);
+        s.opt_f64(&mut self.last_gps);
+        pair(s, &mut self.last_imu_values);
+        pair(s, &mut self.last_gps_values);
+        s.option(&mut self.last_baro, (0.0, 0.0), |s, (a, b)| {
+            s.f64(a);
+            s.f64(b);
+        });
+        s.u32(&mut self.baro_repeats);
+        self.imu_rejected.snapshot(s);
+        self.gps_rejected.snapshot(s);
+        self.baro_rejected.snapshot(s);
     }
 }
 

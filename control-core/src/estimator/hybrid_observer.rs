@@ -18,6 +18,7 @@
 //! pending correction that decays with a time constant and a rate limit, so the estimate the
 //! controller sees moves smoothly.
 
+use crate::snapshot::{Snapshot, Snapshotable};
 use nalgebra::{Matrix2, Matrix2x4, Matrix4, Matrix4x2, Vector2, Vector3, Vector4};
 
 #[derive(Debug, Clone, Copy, Default)]
@@ -505,6 +506,48 @@ impl HybridObserver {
         self.last_fix = Some(stamp);
         self.accepted += 1;
         GpsVerdict::Accepted
+    }
+}
+
+/// Buffered states a checkpoint keeps (the newest): enough for the GPS latency at an IMU rate
+/// of 100 Hz (0.32 s against 0.11 s of latency and 0.03 s of jitter). A fix older than what was kept is refused as too old for a moment after
+/// a resume.
+pub const HISTORY_SAVED: usize = 32;
+
+impl Snapshotable for HybridObserver {
+    fn snapshot(&mut self, s: &mut Snapshot) {
+        s.f64(&mut self.t);
+        for i in 0..3 {
+            s.matrix(&mut self.x[i]);
+            s.matrix(&mut self.p[i]);
+        }
+        let mut n = self.len.min(HISTORY_SAVED);
+        s.usize(&mut n, HISTORY_SAVED + 1);
+        if s.is_loading() {
+            self.head = 0;
+            self.len = n;
+        }
+        let first = (self.head + self.len - n) % HISTORY;
+        for k in 0..n {
+            let e = &mut self.history[(first + k) % HISTORY];
+            s.f64(&mut e.t);
+            for i in 0..3 {
+                s.matrix(&mut e.x[i]);
+                s.matrix(&mut e.p[i]);
+            }
+        }
+        s.matrix(&mut self.pending_p);
+        s.matrix(&mut self.pending_v);
+        s.matrix(&mut self.last_accel);
+        s.opt_f64(&mut self.last_fix);
+        s.matrix(&mut self.last_innovation);
+        s.u64(&mut self.accepted);
+        s.u64(&mut self.baro_accepted);
+        s.opt_f64(&mut self.last_baro);
+        s.bool(&mut self.aided);
+        if (0..3).any(|i| (0..4).any(|k| self.p[i][(k, k)] < 0.0)) {
+            s.refuse("observer covariance (a negative variance)");
+        }
     }
 }
 

@@ -1,5 +1,6 @@
 //! The second-order Butterworth low-pass of INDI's synchronized filtering, discretized by the
 //! bilinear transform with pre-warping (so the cut-off is exact at the sample rate).
+use crate::snapshot::{Snapshot, Snapshotable};
 
 /// One channel.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -42,6 +43,13 @@ impl Butterworth2 {
 
     pub fn output(&self) -> f64 {
         self.y[0]
+    }
+}
+
+impl Snapshotable for Butterworth2 {
+    fn snapshot(&mut self, s: &mut Snapshot) {
+        s.f64s(&mut self.x);
+        s.f64s(&mut self.y);
     }
 }
 

@@ -31,6 +31,7 @@ use crate::config::{ConfigError, Design};
 use crate::controller::{ControlInput, ControlOutput, Controller, ControllerKind, Measurement};
 use crate::model;
 use crate::reference::ReferenceShaper;
+use crate::snapshot::{Snapshot, Snapshotable};
 use filter::Butterworth2;
 use nalgebra::{UnitQuaternion, Vector3, Vector4};
 
@@ -133,6 +134,24 @@ impl Controller for IndiController {
     fn reset(&mut self, m: &Measurement, setpoint: &Vector4<f64>) {
         self.shaper.reset(setpoint);
         self.settle(&m.rates, &m.acceleration);
+    }
+
+    fn snapshot(&mut self, s: &mut Snapshot) {
+        self.shaper.snapshot(s);
+        for f in [
+            &mut self.gyro,
+            &mut self.accel,
+            &mut self.thrust,
+            &mut self.torque,
+        ] {
+            for b in &mut f.0 {
+                b.snapshot(s);
+            }
+        }
+        s.matrix(&mut self.last_rates_f);
+        s.matrix(&mut self.last_torque_f);
+        s.f64s(&mut self.actuator);
+        s.f64s(&mut self.commanded);
     }
 
     fn restart_in_flight(&mut self, m: &Measurement) {
