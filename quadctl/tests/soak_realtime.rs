@@ -284,6 +284,45 @@ duration = 0.2
     all_faults_ok_and_every_failsafe_explained(&r, &o);
 }
 
+/// kill -9 of the controller at four mission phases on the `paper` IMU/GPS (the looped 30 s
+/// mission, away from its 10 s and 20 s disturbance switches, which lockstep shows are not yet
+/// survived): every restarted instance resumes the dead one's checkpoint (its log says so,
+/// with the reason when it does not), every kill is back on track, every failsafe is
+/// explained and the soak exits 0. A cold start at these phases ran off by 15–38 m in
+/// lockstep; in real time it lost the vehicle in 2 of 3 tries.
+#[test]
+#[ignore = "intermittent: of 3 local runs (2 while a CI build loaded the machine) one passed (all resumed, 0.02-0.06 m 10 s after each kill), one had an instance that did not resume (its reason is in the log the assert prints), one ended 16 m off after the kill at 26 s; run with --ignored, see docs/soak.md"]
+fn paper_sensors_after_controller_kills_resume_their_checkpoint() {
+    let _g = serial();
+    let d = tempfile::tempdir().expect("tempdir");
+    let out = d.path().join("soak");
+    let mut faults = String::new();
+    for t in [5.0, 15.0, 26.0, 35.0] {
+        faults += &format!("[[faults]]\nt = {t}\ntarget = \"rt-controller\"\nkind = \"kill\"\n\n");
+    }
+    let mut args = soak_args(d.path(), &out, &faults, "paper", "48s");
+    args.extend(["--max-restarts".to_string(), "10".to_string()]);
+    let o = run(&args);
+    let r = report(&out);
+    eprintln!("{}", text(&o));
+    assert_eq!(r["restarts"]["rt-controller"], 4, "{}", r["restarts"]);
+    let log = std::fs::read_to_string(out.join("proc/rt-controller.log")).expect("log");
+    for i in 1..=4 {
+        assert!(
+            log.contains(&format!("instance {i}: resumed")),
+            "instance {i} did not resume:\n{log}"
+        );
+    }
+    let faults = r["process_faults"].as_array().expect("process_faults");
+    assert_eq!(faults.len(), 4);
+    for kill in faults {
+        for c in ["restarted", "back on track"] {
+            assert_eq!(check(kill, c), Some(true), "{c}: {kill}");
+        }
+    }
+    all_faults_ok_and_every_failsafe_explained(&r, &o);
+}
+
 /// The same kill with the `paper` IMU/GPS: the estimator must re-initialize from the first
 /// fix after the restart and the law start on the moving vehicle; every failsafe explained.
 #[test]

@@ -4,6 +4,7 @@
 //! adapter. The control math is in `control-core`, the loop and the process shell in
 //! `rt-runtime`.
 
+pub mod checkpoint_store;
 pub mod node;
 pub mod process;
 pub mod realtime;

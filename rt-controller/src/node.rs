@@ -262,6 +262,12 @@ where
         }
     }
 
+    /// The newest IMU sample drained and not yet used (a restarted instance checks the
+    /// checkpoint it resumes against it).
+    pub fn newest_imu(&self) -> Option<ImuSample> {
+        self.imu_buf.as_slice().last().copied()
+    }
+
     /// Sequence gaps and refused messages over the sensor topics (health message).
     pub fn input_faults(&self) -> (u64, u64) {
         let gaps =

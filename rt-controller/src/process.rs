@@ -3,6 +3,7 @@
 //! misses and escalations to the task, and its report carries the task's counters and the
 //! sensor-to-actuator latency.
 
+use crate::checkpoint_store::CheckpointStore;
 use crate::node::ControllerNode;
 use crate::task::ControllerTask;
 use hdrhistogram::Histogram;
@@ -18,6 +19,10 @@ use std::collections::BTreeMap;
 pub struct ControllerProcess {
     pub ports: ControllerNode<Transport>,
     pub task: ControllerTask,
+    /// Where every cycle's checkpoint goes (None: not kept).
+    pub store: Option<CheckpointStore>,
+    /// How this instance started: first, resumed, or why it cold-started.
+    pub start: String,
     /// Newest sensor sample's stamp (IMU, or the sampled truth) → motor command sent (ns).
     imu_to_command: Histogram<u64>,
     /// That sample published → the command published (ns): the controller's own part.
@@ -34,6 +39,8 @@ impl ControllerProcess {
         Ok(Self {
             ports,
             task,
+            store: None,
+            start: "first instance".to_string(),
             trigger,
             imu_to_command: rt_runtime::monitor::latency_histogram()?,
             publish_to_command: rt_runtime::monitor::latency_histogram()?,
@@ -49,6 +56,11 @@ pub struct ControllerExtra {
     pub trigger: &'static str,
     pub sensors: String,
     pub task: crate::task::TaskCounters,
+    /// `first instance`, `resumed`, or `cold start: <why the checkpoint was not resumed>`.
+    pub start: String,
+    /// Checkpoints written to the store, and those that did not fit.
+    pub checkpoints_written: u64,
+    pub checkpoints_failed: u64,
     pub failsafe_active_at_end: bool,
     pub estimator_health: Option<control_core::estimator::EstimatorHealth>,
     pub send_errors: u64,
@@ -69,6 +81,14 @@ impl RtTask for ControllerProcess {
 
     fn cycle(&mut self, wake: &Wake, prev_exec_ns: u64) -> Option<u64> {
         let age = self.ports.cycle(&mut self.task, wake, prev_exec_ns);
+        // After the command is out: the state a restarted instance resumes.
+        if let Some(store) = self.store.as_mut() {
+            let task = &mut self.task;
+            store.write(|c| {
+                task.checkpoint(c, wake.index, wake.scheduled_ns, rt_runtime::now_ns())
+                    .is_ok()
+            });
+        }
         if let Some(l) = self.ports.last_sensor_to_command_ns {
             self.imu_to_command.saturating_record(l);
         }
@@ -118,6 +138,9 @@ impl RtTask for ControllerProcess {
             trigger: self.trigger.name(),
             sensors: task.config().sensors_profile.clone(),
             task: task.counters,
+            start: self.start.clone(),
+            checkpoints_written: self.store.as_ref().map_or(0, |s| s.written),
+            checkpoints_failed: self.store.as_ref().map_or(0, |s| s.failed),
             failsafe_active_at_end: task.failsafe_active(),
             estimator_health: task.estimator().map(|e| e.output(0.0).health),
             send_errors: self.ports.send_errors,

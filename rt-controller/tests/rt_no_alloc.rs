@@ -391,6 +391,12 @@ fn controller_node_cycle_with_iceoryx2_io_allocates_nothing() {
         msgs::subscriber(&msgs::open_service::<_, HealthStats>(&node, &names).expect("svc"))
             .expect("health sub");
     let mut monitor = DeadlineMonitor::new(MonitorConfig::new(P)).expect("monitor");
+    // Every cycle's checkpoint, into the store a restarted instance resumes from.
+    let store_dir = tempfile::tempdir().expect("tempdir");
+    let mut store = rt_controller::checkpoint_store::CheckpointStore::open(
+        &store_dir.path().join("checkpoint"),
+    )
+    .expect("store");
 
     let (mut in_cycle, mut in_publish, mut in_peers) =
         (Counts::default(), Counts::default(), Counts::default());
@@ -469,6 +475,13 @@ fn controller_node_cycle_with_iceoryx2_io_allocates_nothing() {
             out
         });
         let (mut pc, ()) = gated(|| ports.publish(&out));
+        let (ck, ()) = gated(|| {
+            store.write(|c| {
+                task.checkpoint(c, wake.index, wake.scheduled_ns, wake.woke_ns)
+                    .is_ok()
+            })
+        });
+        pc.add(ck);
         if k.is_multiple_of(10) {
             // A wait with nothing to come: it sleeps in the listener until its deadline.
             let (w, none) =
@@ -512,6 +525,11 @@ fn controller_node_cycle_with_iceoryx2_io_allocates_nothing() {
          {pool_before:?}, after {pool:?}"
     );
     assert_eq!(c.cycles, 200 + ITERATIONS as u64);
+    assert_eq!(
+        (store.written, store.failed),
+        (200 + ITERATIONS as u64, 0),
+        "every checkpoint fits"
+    );
     assert_eq!(c.failsafe_entries, 0, "{c:?}");
     assert!(c.law_steps >= ITERATIONS as u64, "{c:?}");
     assert!(c.gps_used >= (ITERATIONS / 10) as u64, "{c:?}");

@@ -4,13 +4,15 @@
 //! the shell's loop.
 
 use clap::Parser;
+use rt_controller::checkpoint_store::CheckpointStore;
 use rt_controller::node::ControllerNode;
 use rt_controller::process::ControllerProcess;
 use rt_controller::realtime::ControllerRealtime;
 use rt_controller::task::{ControllerTask, ControllerTaskConfig};
+use rt_runtime::now_ns;
 use rt_runtime::process::{exit, ChildArgs};
 use rt_runtime::shell::{self, Process};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 const NAME: &str = "rt-controller";
 
@@ -41,7 +43,7 @@ fn run() -> Result<i32, i32> {
         .map_err(|e| config_error(format!("config {}: {e}", args.config.display())))?;
     let rt = ControllerRealtime::from_scenario_toml(&c.read_scenario(NAME)?)
         .map_err(|e| config_error(format!("scenario {}: {e}", c.scenario.display())))?;
-    let task = ControllerTask::new(cfg, c.run_id, c.start_ns, c.instance > 0)
+    let task = ControllerTask::new(cfg.clone(), c.run_id, c.start_ns, c.instance > 0)
         .map_err(|e| config_error(e.to_string()))?;
     let process = Process::join(
         NAME,
@@ -54,7 +56,42 @@ fn run() -> Result<i32, i32> {
         .map_err(process.fail(exit::IPC))?;
     let (pacing, grace_ns) = rt.pacing(task.period_ns());
     ports.grace_ns = grace_ns;
+    let path =
+        Path::new(msgs::runenv::SHM_DIR).join(format!("{}checkpoint", process.env.file_prefix()));
+    let store = CheckpointStore::open(&path)
+        .map_err(|e| format!("checkpoint store {}: {e}", path.display()))
+        .map_err(process.fail(exit::IPC))?;
+    // A restarted instance resumes the dead one's newest checkpoint, checked against a fresh
+    // IMU sample (waited for up to three periods; it stays drained for the first cycle).
+    let (task, start) = if c.instance == 0 {
+        (task, "first instance".to_string())
+    } else {
+        match store.newest() {
+            None => (task, "cold start: no checkpoint".to_string()),
+            Some(ckpt) => {
+                let period = task.period_ns();
+                let _ = ports.wait_for_input(cfg.source, now_ns().saturating_add(3 * period));
+                let imu = ports.newest_imu();
+                match ControllerTask::resume(
+                    cfg,
+                    c.run_id,
+                    c.start_ns,
+                    &ckpt,
+                    now_ns(),
+                    imu.as_ref(),
+                ) {
+                    Ok(resumed) => (resumed, "resumed".to_string()),
+                    Err(e) => (task, format!("cold start: {e}")),
+                }
+            }
+        }
+    };
+    if c.instance > 0 {
+        eprintln!("{NAME}: instance {}: {start}", c.instance);
+    }
     let mut controller =
         ControllerProcess::new(ports, task, rt.trigger).map_err(process.fail(exit::CONFIG))?;
+    controller.store = Some(store);
+    controller.start = start;
     Ok(process.run(pacing, &mut controller))
 }
