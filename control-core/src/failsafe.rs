@@ -25,16 +25,20 @@ pub struct FailsafeConfig {
     pub descent_rate_mps: f64,
     /// Vertical velocity loop gain (1/s).
     pub velocity_gain: f64,
-    /// Roll/pitch PD towards level: stiffness (1/s²) and damping (1/s).
+    /// Roll/pitch PD towards level: stiffness (1/s²) and damping (1/s). Critically damped
+    /// at 10 rad/s: the tilt a blind phase leaves (0.8 rad and 4 rad/s after a 0.3 s IMU
+    /// loss at the paper's 0.09 N·m moment step) must be gone before the vehicle has sped
+    /// off; at 4 rad/s (kp 16) the tilt stayed near 1 rad for half a second, the vehicle
+    /// reached 8 m/s and the law restarted 6 m off was lost.
     pub attitude_kp: f64,
     pub attitude_kd: f64,
     /// Yaw-rate damping (1/s); with `yaw_rate_ki` critically damped at 2 rad/s.
     pub yaw_rate_kd: f64,
     /// Integral action on the roll/pitch error (1/s³) and on the yaw rate (1/s²), from the
-    /// trim the law left: the PD alone holds a 0.1 N·m disturbance moment only at 0.86 rad of
+    /// trim the law left: the PD alone holds a 0.1 N·m disturbance moment at 0.14 rad of
     /// tilt (and the yaw damper at 1.9 rad/s), and a trim that no longer matches the
-    /// disturbance (it changed, or the law's average was off) leaves a tilt the recovery
-    /// envelope never admits. kp/ki = 1 s, within the PID's stability bound ki < kp·kd.
+    /// disturbance (it changed, or the law's average was off) leaves a tilt at the edge of
+    /// the recovery envelope. kp/ki = 1 s, within the PID's stability bound ki < kp·kd.
     pub attitude_ki: f64,
     pub yaw_rate_ki: f64,
     /// Total thrust limits as fractions of the hover thrust m·g.
@@ -55,10 +59,10 @@ impl Default for FailsafeConfig {
         Self {
             descent_rate_mps: 0.5,
             velocity_gain: 2.0,
-            attitude_kp: 16.0,
-            attitude_kd: 8.0,
+            attitude_kp: 100.0,
+            attitude_kd: 20.0,
             yaw_rate_kd: 4.0,
-            attitude_ki: 16.0,
+            attitude_ki: 100.0,
             yaw_rate_ki: 4.0,
             thrust_min_fraction: 0.6,
             thrust_max_fraction: 1.3,
@@ -598,7 +602,7 @@ mod tests {
             });
             toy.step(&out.forces, DT);
         }
-        // PD alone would settle at 0.43 rad of tilt (0.05 N·m / (ix·kp)) and 0.96 rad/s of yaw.
+        // PD alone would settle at 0.07 rad of tilt (0.05 N·m / (ix·kp)) and 0.96 rad/s of yaw.
         assert!(
             toy.att[0].abs() < 0.02 && toy.att[1].abs() < 0.02,
             "tilt {}",
@@ -609,9 +613,10 @@ mod tests {
 
     #[test]
     fn an_unstable_integral_gain_is_refused() {
+        let d = FailsafeConfig::default();
         let cfg = FailsafeConfig {
-            attitude_ki: 200.0,
-            ..FailsafeConfig::default()
+            attitude_ki: d.attitude_kp * d.attitude_kd,
+            ..d
         };
         let e = cfg.validate().expect_err("unstable");
         assert!(e.to_string().contains("attitude_ki"), "{e}");

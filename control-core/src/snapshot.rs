@@ -195,23 +195,11 @@ impl<'a> Snapshot<'a> {
     }
 
     pub fn opt_f64(&mut self, x: &mut Option<f64>) {
-        let mut some = x.is_some();
-        let mut v = x.unwrap_or(0.0);
-        self.bool(&mut some);
-        self.f64(&mut v);
-        if self.is_loading() && self.fault.is_none() {
-            *x = some.then_some(v);
-        }
+        self.option(x, 0.0, Self::f64);
     }
 
     pub fn opt_u64(&mut self, x: &mut Option<u64>) {
-        let mut some = x.is_some();
-        let mut v = x.unwrap_or(0);
-        self.bool(&mut some);
-        self.u64(&mut v);
-        if self.is_loading() && self.fault.is_none() {
-            *x = some.then_some(v);
-        }
+        self.option(x, 0, Self::u64);
     }
 
     /// A matrix or vector of nalgebra (any shape with contiguous storage).

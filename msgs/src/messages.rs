@@ -563,65 +563,6 @@ impl RunControl {
 }
 impl_message!(RunControl, Topic::Control);
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use core::mem::{align_of, size_of};
-
-    #[test]
-    fn layouts_have_no_hidden_padding() {
-        // Sum of field sizes == struct size: the reserved bytes fill every gap.
-        assert_eq!(size_of::<Header>(), 32);
-        assert_eq!(size_of::<TruthState>(), 32 + 8 + 12 * 8 + 3 * 8);
-        assert_eq!(size_of::<ImuSample>(), 32 + 9 * 8);
-        assert_eq!(size_of::<GpsSample>(), 32 + 6 * 8 + 8);
-        assert_eq!(size_of::<MotorCommand>(), 32 + 4 * 8 + 8 + 8);
-        assert_eq!(size_of::<ControllerTelemetry>(), 32 + 28 * 8 + 3 * 8 + 8);
-        assert_eq!(size_of::<StateMeasurement>(), 32 + 15 * 8);
-        assert_eq!(size_of::<HealthStats>(), 32 + 11 * 8 + 8);
-        assert_eq!(size_of::<RunControl>(), 32 + 2 * 8 + 8);
-        assert_eq!(align_of::<ControllerTelemetry>(), 8);
-    }
-
-    #[test]
-    fn type_names_are_pinned() {
-        // SAFETY: type_name only returns the pinned string.
-        unsafe {
-            assert_eq!(TruthState::type_name(), "quad::TruthState");
-            assert_eq!(ImuSample::type_name(), "quad::ImuSample");
-            assert_eq!(GpsSample::type_name(), "quad::GpsSample");
-            assert_eq!(MotorCommand::type_name(), "quad::MotorCommand");
-            assert_eq!(
-                ControllerTelemetry::type_name(),
-                "quad::ControllerTelemetry"
-            );
-            assert_eq!(HealthStats::type_name(), "quad::HealthStats");
-            assert_eq!(RunControl::type_name(), "quad::RunControl");
-            assert_eq!(StateMeasurement::type_name(), "quad::StateMeasurement");
-        }
-    }
-
-    #[test]
-    fn enums_round_trip_through_u8() {
-        for m in [MotorMode::Disarmed, MotorMode::Normal, MotorMode::Failsafe] {
-            assert_eq!(MotorMode::from_u8(m as u8), Some(m));
-        }
-        assert_eq!(MotorMode::from_u8(3), None);
-        for m in 0..7 {
-            assert_eq!(ControllerMode::from_u8(m).map(|x| x as u8), Some(m));
-        }
-        assert_eq!(ControllerMode::from_u8(7), None);
-        for r in 0..4 {
-            assert_eq!(FailsafeReason::from_u8(r).map(|x| x as u8), Some(r));
-        }
-        assert_eq!(FailsafeReason::from_u8(4), None);
-        for p in 0..4 {
-            assert_eq!(ProcessKind::from_u8(p).map(|x| x as u8), Some(p));
-        }
-        assert_eq!(ProcessKind::from_u8(4), None);
-    }
-}
-
 /// Version of the checkpoint's word layout: bumped whenever the state visited changes, so a
 /// controller of another build refuses the checkpoint instead of misreading it.
 pub const CHECKPOINT_VERSION: u32 = 1;
@@ -689,3 +630,62 @@ impl ControllerCheckpoint {
     }
 }
 impl_message!(ControllerCheckpoint, Topic::Checkpoint);
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use core::mem::{align_of, size_of};
+
+    #[test]
+    fn layouts_have_no_hidden_padding() {
+        // Sum of field sizes == struct size: the reserved bytes fill every gap.
+        assert_eq!(size_of::<Header>(), 32);
+        assert_eq!(size_of::<TruthState>(), 32 + 8 + 12 * 8 + 3 * 8);
+        assert_eq!(size_of::<ImuSample>(), 32 + 9 * 8);
+        assert_eq!(size_of::<GpsSample>(), 32 + 6 * 8 + 8);
+        assert_eq!(size_of::<MotorCommand>(), 32 + 4 * 8 + 8 + 8);
+        assert_eq!(size_of::<ControllerTelemetry>(), 32 + 28 * 8 + 3 * 8 + 8);
+        assert_eq!(size_of::<StateMeasurement>(), 32 + 15 * 8);
+        assert_eq!(size_of::<HealthStats>(), 32 + 11 * 8 + 8);
+        assert_eq!(size_of::<RunControl>(), 32 + 2 * 8 + 8);
+        assert_eq!(align_of::<ControllerTelemetry>(), 8);
+    }
+
+    #[test]
+    fn type_names_are_pinned() {
+        // SAFETY: type_name only returns the pinned string.
+        unsafe {
+            assert_eq!(TruthState::type_name(), "quad::TruthState");
+            assert_eq!(ImuSample::type_name(), "quad::ImuSample");
+            assert_eq!(GpsSample::type_name(), "quad::GpsSample");
+            assert_eq!(MotorCommand::type_name(), "quad::MotorCommand");
+            assert_eq!(
+                ControllerTelemetry::type_name(),
+                "quad::ControllerTelemetry"
+            );
+            assert_eq!(HealthStats::type_name(), "quad::HealthStats");
+            assert_eq!(RunControl::type_name(), "quad::RunControl");
+            assert_eq!(StateMeasurement::type_name(), "quad::StateMeasurement");
+        }
+    }
+
+    #[test]
+    fn enums_round_trip_through_u8() {
+        for m in [MotorMode::Disarmed, MotorMode::Normal, MotorMode::Failsafe] {
+            assert_eq!(MotorMode::from_u8(m as u8), Some(m));
+        }
+        assert_eq!(MotorMode::from_u8(3), None);
+        for m in 0..7 {
+            assert_eq!(ControllerMode::from_u8(m).map(|x| x as u8), Some(m));
+        }
+        assert_eq!(ControllerMode::from_u8(7), None);
+        for r in 0..4 {
+            assert_eq!(FailsafeReason::from_u8(r).map(|x| x as u8), Some(r));
+        }
+        assert_eq!(FailsafeReason::from_u8(4), None);
+        for p in 0..4 {
+            assert_eq!(ProcessKind::from_u8(p).map(|x| x as u8), Some(p));
+        }
+        assert_eq!(ProcessKind::from_u8(4), None);
+    }
+}

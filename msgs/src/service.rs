@@ -52,12 +52,23 @@ impl Topic {
                 subscriber_max_buffer_size: 256,
                 ..base
             },
-            // 100 Hz and up.
-            Topic::Imu | Topic::Motor | Topic::Measured => base,
+            Topic::Motor => base,
+            // The controller's inputs keep their whole buffer as history: a restarted
+            // controller receives the samples its dead predecessor missed (0.64 s of a
+            // 100 Hz IMU), so the resumed estimator integrates the restart gap instead of
+            // guessing across it (a vehicle the rotor cut set tumbling turned 0.5-2 rad).
+            Topic::Imu | Topic::Measured => Qos {
+                history_size: base.subscriber_max_buffer_size,
+                ..base
+            },
             // 50 Hz: 64 samples = 1.3 s of reader stall.
-            Topic::Baro => base,
+            Topic::Baro => Qos {
+                history_size: base.subscriber_max_buffer_size,
+                ..base
+            },
             Topic::Gps => Qos {
                 subscriber_max_buffer_size: 16,
+                history_size: 16,
                 ..base
             },
             // 100 Hz into the recorder, which may stall on file I/O.

@@ -17,7 +17,9 @@ use control_core::config::ConfigError;
 use control_core::controller::{wrap_angle, ControllerKind};
 use control_core::estimator::EstimatorHealth;
 use control_core::model::FlState;
-use msgs::{BaroSample, GpsSample, ImuSample, Inbox, MotorCommand, MotorMode, StateMeasurement};
+use msgs::{
+    BaroSample, GpsSample, ImuSample, Inbox, MotorCommand, MotorMode, StateMeasurement, Topic,
+};
 use nalgebra::Vector3;
 use plant_sim::dynamics;
 use plant_sim::Plant;
@@ -192,8 +194,8 @@ pub struct TaskStats {
 pub type InputSignal = Box<dyn Fn(f64) -> [f64; 4] + Send>;
 
 /// A controller process loss: at `at_s` the controller stops (no cycles, no commands, what is
-/// published to it meanwhile is lost but the newest sample of each topic, which a new
-/// subscriber gets as history), and `down_s` later a new instance starts, as the supervisor
+/// published to it meanwhile is lost but the topic's history, which a new subscriber
+/// receives), and `down_s` later a new instance starts, as the supervisor
 /// restarts it. It resumes the newest checkpoint the dead one published when `resume`, else
 /// cold-starts. Meanwhile the plant flies its stale-command action
 /// (`[realtime.stale_command]`).
@@ -473,17 +475,17 @@ impl Lockstep {
 
     /// A control boundary with the controller down (`down`), or the one it restarts at: the
     /// plant flies its stale-command policy, the dead process's subscriptions keep only the
-    /// newest sample (a new subscriber's history).
+    /// topic's history (what a new subscriber receives).
     fn dead_cycle(&mut self, j: usize, t: f64, down: bool) -> CycleOutput {
         if !down {
             self.restart_controller(j, t);
             return self.control_cycle(j, t);
         }
         let d = &mut self.drive;
-        keep_newest(&mut d.imu_q);
-        keep_newest(&mut d.gps_q);
-        keep_newest(&mut d.meas_q);
-        keep_newest(&mut d.baro_q);
+        keep_history(&mut d.imu_q, Topic::Imu);
+        keep_history(&mut d.gps_q, Topic::Gps);
+        keep_history(&mut d.meas_q, Topic::Measured);
+        keep_history(&mut d.baro_q, Topic::Baro);
         d.fixes.clear();
         let stale = self.scenario.realtime.stale_command.unwrap_or_default();
         let now_ns = d.stamp_ns(j);
@@ -515,7 +517,9 @@ impl Lockstep {
         };
         let cfg = self.drive.task.config().clone();
         let now_ns = self.drive.stamp_ns(j);
-        let imu = self.drive.imu_q.last().copied();
+        // The checkpoint is checked against the first sample after it (the history's).
+        let after = self.checkpoint.as_ref().map_or(0, |c| c.newest_input_ns);
+        let imu = first_after(&self.drive.imu_q, after);
         let resumed = match (&self.checkpoint, o.resume) {
             (Some(c), true) => ControllerTask::resume(
                 cfg.clone(),
@@ -629,12 +633,22 @@ impl Lockstep {
     }
 }
 
-/// A dead subscriber's buffer: only the newest sample survives (history of a new subscriber).
-fn keep_newest<M: Copy>(queue: &mut Vec<M>) {
-    if let Some(last) = queue.last().copied() {
-        queue.clear();
-        queue.push(last);
+/// A dead subscriber's buffer: what a new subscriber receives is the topic's history, its
+/// newest `history_size` samples.
+fn keep_history<M>(queue: &mut Vec<M>, topic: Topic) {
+    let keep = topic.qos().history_size;
+    if queue.len() > keep {
+        queue.drain(..queue.len() - keep);
     }
+}
+
+/// The first IMU sample stamped after `stamp_ns`, else the newest.
+fn first_after(queue: &[ImuSample], stamp_ns: u64) -> Option<ImuSample> {
+    queue
+        .iter()
+        .find(|m| m.header.stamp_ns > stamp_ns)
+        .or(queue.last())
+        .copied()
 }
 
 /// The controller's drain of one topic: every message published by its wake-up, validated.

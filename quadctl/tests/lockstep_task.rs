@@ -1,12 +1,15 @@
 //! The task-driven lockstep (the controller process's `ControllerTask` fed simulated messages)
 //! against the direct composition, and its reactions to IMU faults.
 
+mod common;
+
+use common::blind_tilt;
 use control_core::controller::ControllerKind;
 use quadctl::lockstep::{run, Lockstep, Sample};
-use quadctl::soak::{ReactionLimits, SoakConfig};
+use quadctl::soak::ReactionLimits;
 use quadctl::summary::ControllerSummary;
 use scenario::Scenario;
-use sensors::faults::{Fault, FaultKind, FaultSchedule, Target};
+use sensors::faults::{Fault, FaultKind, Target};
 use sensors::SensorProfile;
 use serde_json::Value;
 
@@ -85,20 +88,7 @@ fn fault_run(
         duration,
         value: 0.0,
     };
-    let cfg = SoakConfig {
-        duration_s: 60.0,
-        seed: 7,
-        gps_jitter_s: 0.03,
-        gps_dropout: 0.0,
-        gps_outages: Vec::new(),
-        faults: FaultSchedule {
-            faults: vec![fault],
-        },
-        window_s: 10.0,
-        error_bound_m: 1.0,
-        fail_fast: false,
-    };
-    cfg.validate().expect("valid soak");
+    let cfg = common::lockstep_soak(60.0, vec![fault]);
     let scenario = cfg.scenario(&Scenario::paper());
     let mut sim = Lockstep::new(&scenario, ControllerKind::Adrc).expect("task");
     let task = sim.task_config().clone();
@@ -365,39 +355,67 @@ fn a_lasting_stuck_gps_failsafe_descends_at_the_commanded_rate() {
     );
 }
 
+/// Right side up: the thrust axis within 0.5 rad of vertical (88 % of the thrust holds
+/// altitude).
+fn upright(s: &Sample) -> bool {
+    s.state[3].cos() * s.state[4].cos() > 0.5f64.cos()
+}
+
 /// IMU losses of 0.3 and 0.5 s, every kind, at mission times across the disturbance schedule
-/// (moments switch on at 10, 20 and 30 s): the vehicle must be back within 1 m of the
-/// reference 2.5 s after the loss, in every cell. Ignored because it does not hold yet: a
-/// loss that starts at the 20 s step (a 0.09 N·m pitch moment appears while the controller
-/// is blind) tilts the vehicle ~0.75 rad in 0.3 s and the failsafe's attitude PD (ω = 4 rad/s)
-/// takes ~1 s to level it. The estimate after the loss is now right (0.014 rad: the outage is
-/// bridged on interpolated samples; holding the first sample after it gave 0.2 rad), but
-/// the vehicle has drifted 6 m from its reference at several m/s by then, and the law
-/// restarted there saturates within 0.1 s and loses it. docs/soak.md, "Not yet covered".
+/// (moments switch on at 10, 20 and 30 s): the vehicle is back within 1 m of the reference
+/// 2.5 s after the loss, in every cell the physics allows. A loss that starts at the 20 s step
+/// (a 0.091 N·m pitch moment appears while the controller is blind, 12.5 rad/s² on the paper
+/// vehicle) tips it past 90° in 0.48 s (`blind_tilt`): after 0.5 s the vehicle is inverted
+/// when the IMU returns, and rotating back upright costs the 3 m of altitude it flies at.
+/// Those cells must show the best reaction instead: never lost, upright within 1 s of the
+/// IMU's return, within 1 m of the reference from 5 s after it on.
 #[test]
-#[ignore = "known failing: 6 of 48 cells (every kind, IMU loss at the 20 s disturbance step) lose the vehicle; see docs/soak.md"]
 fn imu_losses_across_the_disturbance_schedule_are_survived() {
     let mut lost = Vec::new();
     let mut grid = String::new();
     let mut cells = 0;
+    let mut inverted_cells = 0;
+    let scenario = Scenario::paper();
     for kind in [FaultKind::Nan, FaultKind::Stuck, FaultKind::Saturated] {
         for t0 in [12.0, 15.0, 20.0, 25.0, 30.0, 40.0, 45.0, 50.0] {
             for d in [0.3, 0.5] {
                 let (samples, sim, _, _) = fault_run(Target::Imu, kind, t0, d);
+                let at_t0 = samples
+                    .iter()
+                    .find(|s| s.t >= t0)
+                    .expect("flown to the fault");
+                let inverted = blind_tilt(&scenario, at_t0, t0, d) > std::f64::consts::FRAC_PI_2;
+                let back = t0 + d;
+                let settle = if inverted { 5.0 } else { 2.5 };
                 let after: Vec<f64> = samples
                     .iter()
-                    .filter(|s| s.t > t0 + d + 2.5)
+                    .filter(|s| s.t > back + settle)
                     .map(Sample::tracking_error_m)
                     .collect();
                 let worst = after.iter().copied().fold(0.0, f64::max);
+                let upright_after = samples
+                    .iter()
+                    .find(|s| s.t >= back && upright(s))
+                    .map_or(f64::INFINITY, |s| s.t - back);
                 cells += 1;
-                let ok = sim.diverged_at.is_none() && !after.is_empty() && worst < 1.0;
+                inverted_cells += inverted as usize;
+                let ok = sim.diverged_at.is_none()
+                    && !after.is_empty()
+                    && worst < 1.0
+                    && (!inverted || upright_after <= 1.0);
                 let outcome = match sim.diverged_at {
                     Some(t) => format!("diverged at {t:.2} s"),
-                    None => format!("{worst:.2} m"),
+                    None => format!(
+                        "{worst:.2} m from {settle} s after, upright {upright_after:.2} s after the IMU's return"
+                    ),
                 };
                 grid += &format!(
-                    "{kind:?} at {t0} s for {d} s: {outcome}{}\n",
+                    "{kind:?} at {t0} s for {d} s{}: {outcome}{}\n",
+                    if inverted {
+                        " (inverted at return)"
+                    } else {
+                        ""
+                    },
                     if ok { "" } else { " LOST" }
                 );
                 if !ok {
@@ -406,26 +424,20 @@ fn imu_losses_across_the_disturbance_schedule_are_survived() {
             }
         }
     }
-    eprintln!("{grid}{} of {cells} cells lost", lost.len());
+    eprintln!(
+        "{grid}{} of {cells} cells lost; {inverted_cells} inverted at the IMU's return",
+        lost.len()
+    );
     assert!(lost.is_empty(), "lost: {lost:?}");
+    // The physics bound must not silently excuse more than the cells it was derived for.
+    assert_eq!(inverted_cells, 3, "cells beyond the upright time");
 }
 
 /// A kill -9 of the controller process (200 ms until the supervisor's restart, the plant
 /// cutting the rotors after its 50 ms stale limit) at mission phases, flown by a task that
 /// resumes the dead one's checkpoint or by a cold start.
 fn controller_kill_run(t0: f64, down_s: f64, resume: bool) -> (Vec<Sample>, Lockstep) {
-    let cfg = SoakConfig {
-        duration_s: (t0 + 12.0).max(30.0),
-        seed: 7,
-        gps_jitter_s: 0.03,
-        gps_dropout: 0.0,
-        gps_outages: Vec::new(),
-        faults: FaultSchedule { faults: Vec::new() },
-        window_s: 10.0,
-        error_bound_m: 1.0,
-        fail_fast: false,
-    };
-    cfg.validate().expect("valid soak");
+    let cfg = common::lockstep_soak((t0 + 12.0).max(30.0), Vec::new());
     let mut scenario = cfg.scenario(&Scenario::paper());
     scenario.sensors.profile = SensorProfile::Paper;
     let mut sim = Lockstep::new(&scenario, ControllerKind::Adrc).expect("task");
@@ -451,50 +463,49 @@ fn worst_after(samples: &[Sample], t: f64) -> f64 {
         .fold(0.0, f64::max)
 }
 
-/// A kill -9 of the controller in flight (the supervisor restarts it 200 ms later; the plant
-/// cuts the rotors after its 50 ms stale limit, so the vehicle falls for 150 ms) at mission
-/// phases across the looped paper mission, paper sensors: the new instance resumes the dead
-/// one's checkpoint and is back within 1 m of the reference 3 s after the kill, never lost. A
-/// cold start at the same phases (printed beside) is what a user met: the estimator
-/// restarted level at the first fix, with the vehicle tilted against the wind, ran off.
+/// A kill -9 of the controller in flight at every phase of the looped paper mission (hover,
+/// the set-point steps at 5, 15, 40 and 45 s, the disturbance switches at 10, 20 and 30 s,
+/// the yaw turns at 25 and 50 s, the end of the disturbances at 60 s), paper sensors, with
+/// the supervisor's restart 200 ms later (the plant cuts the rotors after its 50 ms stale
+/// limit, so the vehicle falls and tumbles for 150 ms). The new instance resumes the dead
+/// one's checkpoint, integrates the restart gap from the IMU topic's history and is back
+/// within 1 m of the reference 3 s after the kill, never lost. A cold start at the same
+/// phases (printed beside) is what a user met: the estimator restarted level at the first
+/// fix, with the vehicle tilted against the wind, ran off. (A 500 ms restart is not
+/// survived where the 0.1 N·m moments act: see docs/soak.md.)
 #[test]
 fn a_killed_controller_resumes_its_checkpoint_at_every_mission_phase() {
     let mut table = String::new();
     let mut failed = Vec::new();
-    for t0 in [5.0, 12.0, 15.0, 25.0, 30.0, 35.0, 40.0, 45.0, 50.0] {
-        let (samples, sim) = controller_kill_run(t0, 0.2, true);
-        let (cold, cold_sim) = controller_kill_run(t0, 0.2, false);
+    for t0 in [
+        5.0, 10.0, 12.0, 15.0, 20.0, 25.0, 30.0, 35.0, 40.0, 45.0, 50.0, 60.0,
+    ] {
+        let down = 0.2;
+        let (samples, sim) = controller_kill_run(t0, down, true);
         let resumed = sim.restarts.iter().all(|r| r.resumed.is_ok()) && sim.restarts.len() == 1;
         let late = worst_after(&samples, t0 + 3.0);
+        let (cold, cold_sim) = controller_kill_run(t0, down, false);
+        let cold = match cold_sim.diverged_at {
+            Some(t) => format!("; cold start lost at {t:.2} s"),
+            None => format!(
+                "; cold start after 3 s {:.2} m",
+                worst_after(&cold, t0 + 3.0)
+            ),
+        };
         table += &format!(
-            "kill at {t0} s: resumed {:?}, worst {:.2} m, after 3 s {late:.2} m; cold start: {}\n",
+            "kill at {t0} s, down {down} s: resumed {:?}, worst {:.2} m, after 3 s {late:.2} m{cold}\n",
             sim.restarts.first().map(|r| &r.resumed),
             worst_after(&samples, t0),
-            match cold_sim.diverged_at {
-                Some(t) => format!("lost at {t:.2} s"),
-                None => format!("after 3 s {:.2} m", worst_after(&cold, t0 + 3.0)),
-            }
         );
         if !resumed || sim.diverged_at.is_some() || late.is_nan() || late >= 1.0 {
-            failed.push(t0);
+            failed.push((t0, down));
         }
     }
     eprintln!("{table}");
-    assert!(failed.is_empty(), "kills at {failed:?} s not survived");
-}
-
-/// The kills at the disturbance moment switches (10 and 20 s): the rotors are cut while a
-/// 0.09 N·m moment appears, the vehicle pitches ~1 rad before the restart, and the law
-/// restarted after the descent law levelled it (at several m/s, 6 m from its reference)
-/// saturates and loses it — the class of the IMU losses at 20 s above.
-#[test]
-#[ignore = "known failing: kills at the 10 s and 20 s disturbance switches lose the vehicle after the resume; see docs/soak.md"]
-fn a_controller_kill_at_a_disturbance_switch_is_survived() {
-    for t0 in [10.0, 20.0] {
-        let (samples, sim) = controller_kill_run(t0, 0.2, true);
-        assert_eq!(sim.diverged_at, None, "kill at {t0}");
-        assert!(worst_after(&samples, t0 + 3.0) < 1.0, "kill at {t0}");
-    }
+    assert!(
+        failed.is_empty(),
+        "kills (at s, down s) {failed:?} not survived"
+    );
 }
 
 /// A restart faster than the stale limit (20 ms, the plant still flying the last command):

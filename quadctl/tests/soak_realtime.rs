@@ -285,13 +285,13 @@ duration = 0.2
 }
 
 /// kill -9 of the controller at four mission phases on the `paper` IMU/GPS (the looped 30 s
-/// mission, away from its 10 s and 20 s disturbance switches, which lockstep shows are not yet
-/// survived): every restarted instance resumes the dead one's checkpoint (its log says so,
+/// mission): every restarted instance resumes the dead one's checkpoint (its log says so,
 /// with the reason when it does not), every kill is back on track, every failsafe is
 /// explained and the soak exits 0. A cold start at these phases ran off by 15–38 m in
-/// lockstep; in real time it lost the vehicle in 2 of 3 tries.
+/// lockstep; in real time it lost the vehicle in 2 of 3 tries. The restarted instance gets
+/// the restart gap's IMU samples from the topic's history (before that, it resumed on the
+/// newest sample only and was refused or lost in 2 of 3 runs).
 #[test]
-#[ignore = "intermittent: of 3 local runs (2 while a CI build loaded the machine) one passed (all resumed, 0.02-0.06 m 10 s after each kill), one had an instance that did not resume (its reason is in the log the assert prints), one ended 16 m off after the kill at 26 s; run with --ignored, see docs/soak.md"]
 fn paper_sensors_after_controller_kills_resume_their_checkpoint() {
     let _g = serial();
     let d = tempfile::tempdir().expect("tempdir");

@@ -262,10 +262,16 @@ where
         }
     }
 
-    /// The newest IMU sample drained and not yet used (a restarted instance checks the
-    /// checkpoint it resumes against it).
-    pub fn newest_imu(&self) -> Option<ImuSample> {
-        self.imu_buf.as_slice().last().copied()
+    /// The first IMU sample drained and not yet used that is stamped after `stamp_ns`, else
+    /// the newest: a restarted instance checks the checkpoint it resumes against the sample
+    /// right after it (the topic's history holds the restart gap).
+    pub fn first_imu_after(&self, stamp_ns: u64) -> Option<ImuSample> {
+        let drained = self.imu_buf.as_slice();
+        drained
+            .iter()
+            .find(|m| m.header.stamp_ns > stamp_ns)
+            .or(drained.last())
+            .copied()
     }
 
     /// Sequence gaps and refused messages over the sensor topics (health message).

@@ -451,9 +451,10 @@ pub struct ControllerTask {
     seq: u64,
     /// Digest of `cfg`, stamped on every checkpoint.
     digest: u64,
-    /// Resumed from a checkpoint whose inputs end this long before the first new ones: the
-    /// gap is decided at the first law step (ns of the newest input in the checkpoint).
+    /// Resumed from a checkpoint: the newest input it had (ns) and its cycle's scheduled
+    /// instant (ns); the gap is decided at the first new input.
     resumed_from_ns: Option<u64>,
+    resumed_cycle_ns: u64,
     /// Gate rejections (IMU, GPS) of estimators a re-initialization replaced.
     pub counters: TaskCounters,
 }
@@ -523,6 +524,7 @@ impl ControllerTask {
             seq: 0,
             digest: config_digest(&cfg),
             resumed_from_ns: None,
+            resumed_cycle_ns: 0,
             counters: TaskCounters::default(),
             cfg,
         })
@@ -603,6 +605,7 @@ impl ControllerTask {
         }
         task.restarted = true;
         task.resumed_from_ns = task.newest_input_ns;
+        task.resumed_cycle_ns = ckpt.header.stamp_ns;
         task.counters.resumed = 1;
         Ok(task)
     }
@@ -1073,14 +1076,17 @@ impl ControllerTask {
         self.report_cycle(inp, &c, forces, mode, motor_mode)
     }
 
-    /// The first inputs after a resume: the control instants of the restart gap had no data
-    /// in this process and are skipped (the estimator bridges the gap on its first sample).
-    /// If the gap was longer than the stale limit the plant flew its stale-command action,
-    /// not the law's commands: the law's observers no longer match the vehicle (restarting it
-    /// at once on a vehicle the rotor cut had set tumbling commanded ±250 N). That is a
-    /// stale-IMU failsafe past its hold: the descent law levels the vehicle on the resumed
-    /// estimate, and the law restarts on it in the recovery envelope, keeping what the
-    /// estimator knows (what a cold start loses). A short gap leaves the law in step.
+    /// The first inputs after a resume. The sensor topics keep a history (`msgs` QoS) that a
+    /// new subscriber receives, so the samples of the restart gap normally arrive and the
+    /// estimator integrates them as usual; the control instants before the first sample that
+    /// did arrive had no data and are skipped (the estimator bridges what is missing).
+    /// If no command went out for longer than the stale limit, the plant flew its
+    /// stale-command action, not the law's commands: the law's observers no longer match the
+    /// vehicle (restarting it at once on a vehicle the rotor cut had set tumbling commanded
+    /// ±250 N). That is a stale-IMU failsafe past its hold: the descent law levels the
+    /// vehicle on the resumed estimate, and the law restarts on it in the recovery envelope,
+    /// keeping what the estimator knows (what a cold start loses). A short gap leaves the law
+    /// in step.
     fn bridge_resume(&mut self, inp: &CycleInput) {
         let Some(from) = self.resumed_from_ns else {
             return;
@@ -1100,16 +1106,26 @@ impl ControllerTask {
             self.counters.instants_skipped += first_instant - self.next_instant;
             self.next_instant = first_instant;
         }
-        if first - from > self.stale_ns && !self.mode.descended() {
+        let commands_missing_ns = inp.scheduled_ns.saturating_sub(self.resumed_cycle_ns);
+        if commands_missing_ns > self.stale_ns && !self.mode.descended() {
             self.mode.after_restart_gap();
-            let (z, w) = self
-                .last_good
-                .map_or((self.cfg.initial_position[2], 0.0), |m| {
-                    (m.position[2], m.velocity[2])
-                });
-            self.failsafe.engage(z, w);
-            self.counters.failsafe_entries += 1;
-            self.counters.entries_imu_stale += 1;
+            self.engage_failsafe(FailsafeCause::ImuStale);
+        }
+    }
+
+    /// Engages the descent law from the last trusted vertical state and counts the entry.
+    fn engage_failsafe(&mut self, cause: FailsafeCause) {
+        let (z, w) = self
+            .last_good
+            .map_or((self.cfg.initial_position[2], 0.0), |m| {
+                (m.position[2], m.velocity[2])
+            });
+        self.failsafe.engage(z, w);
+        self.counters.failsafe_entries += 1;
+        match cause {
+            FailsafeCause::ImuStale => self.counters.entries_imu_stale += 1,
+            FailsafeCause::GpsInvalid => self.counters.entries_gps_invalid += 1,
+            FailsafeCause::DeadlineEscalation => self.counters.entries_deadline += 1,
         }
     }
 
@@ -1275,18 +1291,7 @@ impl ControllerTask {
             recoverable_attitude,
         });
         if let Some(cause) = transition.engaged {
-            let (z, w) = self
-                .last_good
-                .map_or((self.cfg.initial_position[2], 0.0), |m| {
-                    (m.position[2], m.velocity[2])
-                });
-            self.failsafe.engage(z, w);
-            self.counters.failsafe_entries += 1;
-            match cause {
-                FailsafeCause::ImuStale => self.counters.entries_imu_stale += 1,
-                FailsafeCause::GpsInvalid => self.counters.entries_gps_invalid += 1,
-                FailsafeCause::DeadlineEscalation => self.counters.entries_deadline += 1,
-            }
+            self.engage_failsafe(cause);
         }
         if let Some(after_descent) = transition.left {
             self.failsafe.disengage();

@@ -154,12 +154,15 @@ impl SampleGate {
         if !stamp_order(self.last_imu, s.stamp, c) {
             return false;
         }
-        self.last_imu = Some(s.stamp);
         let values = (s.gyro, s.accel);
         if self.last_imu_values.replace(values) == Some(values) && frozen_rule {
+            // The stamp order stays that of the accepted samples: the copies a bridged
+            // outage feeds afterwards carry the stamps of the frozen ones, and advancing it
+            // here refused them all (the attitude then took the whole gap at the end rate).
             c.frozen += 1;
             return false;
         }
+        self.last_imu = Some(s.stamp);
         true
     }
 
@@ -310,6 +313,28 @@ mod tests {
             (c.duplicate, c.non_monotonic, c.stale, c.out_of_range),
             (1, 1, 1, 1)
         );
+    }
+
+    /// A stuck IMU's copies are refused without moving the stamp order on: the samples that
+    /// bridge the outage afterwards, at the copies' instants, are still in order.
+    #[test]
+    fn frozen_copies_leave_the_stamp_order_to_the_bridge() {
+        let mut g = SampleGate::default();
+        let good = imu(0.01);
+        assert!(g.accept_imu(&good));
+        for k in 2..=5 {
+            let mut stuck = good;
+            stuck.stamp = 0.01 * k as f64;
+            assert!(!g.accept_imu(&stuck));
+        }
+        let mut held = imu(0.02);
+        held.gyro[0] += 0.1;
+        assert!(
+            g.accept_imu_held(&held),
+            "a bridging sample after frozen copies"
+        );
+        assert_eq!(g.imu_rejected.frozen, 4);
+        assert_eq!(g.imu_rejected.non_monotonic + g.imu_rejected.duplicate, 0);
     }
 
     #[test]

@@ -510,8 +510,8 @@ impl HybridObserver {
 }
 
 /// Buffered states a checkpoint keeps (the newest): enough for the GPS latency at an IMU rate
-/// of 100 Hz (0.32 s against 0.11 s of latency and 0.03 s of jitter). A fix older than what was kept is refused as too old for a moment after
-/// a resume.
+/// of 100 Hz (0.32 s against 0.11 s of latency and 0.03 s of jitter). A fix older than what
+/// was kept is refused as too old for a moment after a resume.
 pub const HISTORY_SAVED: usize = 32;
 
 impl Snapshotable for HybridObserver {

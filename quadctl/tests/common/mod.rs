@@ -88,3 +88,41 @@ pub fn short_scenario(dir: &Path, duration: f64) -> PathBuf {
     std::fs::write(&p, text).expect("write scenario");
     p
 }
+
+/// The tilt (rad) the vehicle reaches by the end of a blind window `[t0, t0 + d]` if nothing
+/// opposes the change of the disturbance moment since `t0` (the blind failsafe holds the
+/// trim the law needed before): |tilt at t0| + ½·|ΔM|/I·d², the worse of roll and pitch.
+pub fn blind_tilt(
+    scenario: &scenario::Scenario,
+    at_t0: &quadctl::lockstep::Sample,
+    t0: f64,
+    d: f64,
+) -> f64 {
+    let dist = scenario.disturbance_schedule();
+    let dm = dist.aero(t0 + d).moment - dist.aero(t0 - 1e-3).moment;
+    let v = &scenario.vehicle;
+    let roll = at_t0.state[3].abs() + 0.5 * dm[0].abs() / v.ix * d * d;
+    let pitch = at_t0.state[4].abs() + 0.5 * dm[1].abs() / v.iy * d * d;
+    roll.max(pitch)
+}
+
+/// The lockstep fault tests' soak: seed 7, 30 ms GPS jitter, no random dropouts, the faults
+/// given, 1 m tracking bound over 10 s windows.
+pub fn lockstep_soak(
+    duration_s: f64,
+    faults: Vec<sensors::faults::Fault>,
+) -> quadctl::soak::SoakConfig {
+    let cfg = quadctl::soak::SoakConfig {
+        duration_s,
+        seed: 7,
+        gps_jitter_s: 0.03,
+        gps_dropout: 0.0,
+        gps_outages: Vec::new(),
+        faults: sensors::faults::FaultSchedule { faults },
+        window_s: 10.0,
+        error_bound_m: 1.0,
+        fail_fast: false,
+    };
+    cfg.validate().expect("valid soak");
+    cfg
+}

@@ -71,7 +71,7 @@ fn run() -> Result<i32, i32> {
             Some(ckpt) => {
                 let period = task.period_ns();
                 let _ = ports.wait_for_input(cfg.source, now_ns().saturating_add(3 * period));
-                let imu = ports.newest_imu();
+                let imu = ports.first_imu_after(ckpt.newest_input_ns);
                 match ControllerTask::resume(
                     cfg,
                     c.run_id,
