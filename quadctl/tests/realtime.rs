@@ -11,6 +11,7 @@
 mod common;
 
 use common::{json, quadctl_bin, run_with_env as run, serial, short_scenario as scenario, text};
+use msgs::FailsafeReason;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
@@ -448,8 +449,13 @@ fn kill_9_of_sensors_failsafe_restart_and_recovery_on_fresh_data() {
     kill_sensors_and_recover(None);
 }
 
+/// After the recovery the vehicle flies on the estimate again. A host stall of this VM may
+/// cause a failsafe after it (the controller starved of input, rightly); such an entry is
+/// allowed only with the evidence of the stall in the controller's own timing (the soak's
+/// host classification: ImuStale with the controller late or slow by a tenth of a period in
+/// the 10 cycles up to it, or a deadline escalation), and the checks resume 2 s after it.
+/// Every other failsafe after the recovery fails the test.
 #[test]
-#[ignore = "not stall-robust by construction: asserts no failsafe at all after the recovery, and a host stall (this VM) rightly causes one; the same kill on the paper sensors runs in CI as soak_realtime::paper_sensors_after_a_sensors_kill, which tells host-explained failsafes from the rest"]
 fn kill_9_of_sensors_on_the_paper_profile_recovers_the_estimator() {
     // Emulated IMU and GPS: the estimator must bridge the outage (or restart at a fix) and
     // fly on the estimate again; its error against the truth is checked after recovery.
@@ -463,7 +469,27 @@ fn kill_9_of_sensors_on_the_paper_profile_recovers_the_estimator() {
         "only {} rows 1 s after recovery",
         tail.len()
     );
+    let tenth_period_us = 1000.0;
+    let mut host_until = f64::NEG_INFINITY;
     for &i in &tail {
+        let failsafe = t.f(i, "failsafe") == 1.0;
+        if failsafe && t.f(i - 1, "failsafe") == 0.0 {
+            let reason = t.f(i, "failsafe_reason");
+            let starved = (i.saturating_sub(10)..=i).any(|k| {
+                t.f(k, "lateness_us") > tenth_period_us || t.f(k, "exec_us") > tenth_period_us
+            });
+            assert!(
+                reason == FailsafeReason::DeadlineEscalation as u8 as f64
+                    || (reason == FailsafeReason::ImuStale as u8 as f64 && starved),
+                "row {i} (t {}): failsafe (reason {reason}) after recovery without a host stall",
+                t.f(i, "t")
+            );
+            eprintln!("host-stall failsafe at t {}", t.f(i, "t"));
+            host_until = t.f(i, "t") + 2.0;
+        }
+        if failsafe || t.f(i, "t") < host_until {
+            continue;
+        }
         // Physical bounds: the paper GPS is good to a few cm, the closed loop on it to ~0.12 m
         // (lockstep); the restart transient (a step on a moving vehicle) stays well below.
         let est: f64 = ["x", "y", "z"]
@@ -484,11 +510,6 @@ fn kill_9_of_sensors_on_the_paper_profile_recovers_the_estimator() {
                 t.f(i, "t")
             );
         }
-        assert_eq!(
-            t.f(i, "failsafe"),
-            0.0,
-            "row {i}: failsafe again after recovery"
-        );
     }
 }
 

@@ -340,13 +340,11 @@ fn paper_sensors_after_a_sensors_kill() {
 
 /// GPS and IMU faults in real time: the sensors process injects them (`sensors::faults`, as in
 /// lockstep) and the soak judges each reaction on the controller's time. GPS stuck and wrong:
-/// position invalid, the dead-reckoned position held, left on good fixes, no violation. IMU
-/// saturated (last): rejected, IMU-stale failsafe within 3 periods. What follows an IMU fault is
-/// not asserted: flown blind on the trim, a 0.3 s loss is survived on a quiet host but not
-/// always in this VM's noisy phases (a CI run lost the vehicle after one, with host stalls of
-/// up to 48 ms around it); the lockstep tests assert the recovery where timing is exact.
+/// position invalid, the dead-reckoned position held, left on good fixes. IMU saturated
+/// (last): rejected, IMU-stale failsafe within 3 periods, and the vehicle back on track after
+/// it (the descent law's 10 rad/s levelling; before it, a CI run lost the vehicle 4 s after a
+/// 0.3 s IMU loss). The whole run: every failsafe explained, no violation, exit 0.
 #[test]
-#[ignore = "intermittent on this VM: every reaction was in time in every run, but 1 of 3 local runs of this version had a tracking violation before the IMU fault (not yet diagnosed), and the CI run of an earlier version lost the vehicle 4 s after a 0.3 s NaN IMU under host stalls; run with --ignored, see docs/soak.md"]
 fn sensor_faults_in_real_time_get_their_reactions() {
     let _g = serial();
     let d = tempfile::tempdir().expect("tempdir");
@@ -385,15 +383,7 @@ duration = 0.3
         assert!(f["reacted_at"].is_number(), "{f}");
     }
     assert_eq!(r["non_finite_samples"], 0);
-    // Up to the IMU fault: every failsafe explained, no violation at all.
-    for e in r["failsafe_entries"].as_array().expect("entries") {
-        if e["t"].as_f64().unwrap_or(0.0) < imu_at {
-            assert_eq!(e["expected"], true, "{e}");
-        }
-    }
-    for v in r["violations"].as_array().expect("violations") {
-        assert!(v["t"].as_f64().unwrap_or(0.0) >= imu_at, "{v}");
-    }
+    all_faults_ok_and_every_failsafe_explained(&r, &o);
     // The sensors process counted what it altered (3 s of GPS at 10 Hz, 0.3 s of IMU at 100 Hz).
     let sensors: Value = serde_json::from_slice(
         &std::fs::read(out.join("proc").join("sensors.0.report.json")).expect("sensors report"),
