@@ -508,6 +508,44 @@ fn a_killed_controller_resumes_its_checkpoint_at_every_mission_phase() {
     );
 }
 
+/// Two kills in one flight, the second after the vehicle recovered from the first (found in
+/// a 30 min real-time soak: the descent after the second restart was skipped because the
+/// first one had been flown, and the law commanded ±2600 N), the second at the 10 s roll
+/// moment switch of the second mission loop.
+#[test]
+fn a_second_controller_kill_after_a_recovered_one_is_survived() {
+    let cfg = common::lockstep_soak(100.0, Vec::new());
+    let mut scenario = cfg.scenario(&Scenario::paper());
+    scenario.sensors.profile = SensorProfile::Paper;
+    let mut sim = Lockstep::new(&scenario, ControllerKind::Adrc).expect("task");
+    let kill = |at_s| quadctl::lockstep::ControllerOutage {
+        at_s,
+        down_s: 0.26,
+        resume: true,
+    };
+    sim.set_controller_outages(vec![kill(85.0), kill(90.0)]);
+    let mut samples = Vec::new();
+    while let Some(s) = sim.next_sample() {
+        samples.push(s);
+    }
+    assert_eq!(sim.restarts.len(), 2);
+    assert!(
+        sim.restarts.iter().all(|r| r.resumed.is_ok()),
+        "{:?}",
+        sim.restarts
+    );
+    let c = sim.task_stats().counters;
+    let late = worst_after(&samples, 93.0);
+    eprintln!(
+        "two kills: {c:?}; after 3 s {late:.2} m; lost {:?}",
+        sim.diverged_at
+    );
+    assert_eq!(sim.diverged_at, None);
+    assert!(late < 1.0, "{late} m 3 s after the second kill");
+    // Each restart past the stale limit went through the descent law.
+    assert!(c.failsafe_entries >= 1, "{c:?}");
+}
+
 /// A restart faster than the stale limit (20 ms, the plant still flying the last command):
 /// the resumed law is in step and the flight is the undisturbed one within a centimetre.
 #[test]

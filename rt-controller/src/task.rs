@@ -1107,7 +1107,11 @@ impl ControllerTask {
             self.next_instant = first_instant;
         }
         let commands_missing_ns = inp.scheduled_ns.saturating_sub(self.resumed_cycle_ns);
-        if commands_missing_ns > self.stale_ns && !self.mode.descended() {
+        // Unless the descent law is flying already. (`descended` alone stays set after a
+        // descent was left: a second kill after a recovered one was flown on by the law, whose
+        // observers the gap had put off, and it commanded ±2600 N in a real-time soak.)
+        let descending = self.mode.cause().is_some() && self.mode.descended();
+        if commands_missing_ns > self.stale_ns && !descending {
             self.mode.after_restart_gap();
             self.engage_failsafe(FailsafeCause::ImuStale);
         }
