@@ -451,10 +451,9 @@ pub struct ControllerTask {
     seq: u64,
     /// Digest of `cfg`, stamped on every checkpoint.
     digest: u64,
-    /// Resumed from a checkpoint: the newest input it had (ns) and its cycle's scheduled
-    /// instant (ns); the gap is decided at the first new input.
+    /// Resumed from a checkpoint whose newest input is this (ns): the instants without data
+    /// are skipped at the first new input.
     resumed_from_ns: Option<u64>,
-    resumed_cycle_ns: u64,
     /// Gate rejections (IMU, GPS) of estimators a re-initialization replaced.
     pub counters: TaskCounters,
 }
@@ -524,7 +523,6 @@ impl ControllerTask {
             seq: 0,
             digest: config_digest(&cfg),
             resumed_from_ns: None,
-            resumed_cycle_ns: 0,
             counters: TaskCounters::default(),
             cfg,
         })
@@ -605,7 +603,7 @@ impl ControllerTask {
         }
         task.restarted = true;
         task.resumed_from_ns = task.newest_input_ns;
-        task.resumed_cycle_ns = ckpt.header.stamp_ns;
+        task.judge_restart_gap(now_ns, ckpt.header.stamp_ns);
         task.counters.resumed = 1;
         Ok(task)
     }
@@ -1080,13 +1078,13 @@ impl ControllerTask {
     /// new subscriber receives, so the samples of the restart gap normally arrive and the
     /// estimator integrates them as usual; the control instants before the first sample that
     /// did arrive had no data and are skipped (the estimator bridges what is missing).
-    /// If no command went out for longer than the stale limit, the plant flew its
-    /// stale-command action, not the law's commands: the law's observers no longer match the
-    /// vehicle (restarting it at once on a vehicle the rotor cut had set tumbling commanded
-    /// ±250 N). That is a stale-IMU failsafe past its hold: the descent law levels the
-    /// vehicle on the resumed estimate, and the law restarts on it in the recovery envelope,
-    /// keeping what the estimator knows (what a cold start loses). A short gap leaves the law
-    /// in step.
+    /// If no command went out for longer than the stale limit (`judge_restart_gap`), the
+    /// plant flew its stale-command action, not the law's commands: the law's observers no
+    /// longer match the vehicle (restarting it at once on a vehicle the rotor cut had set
+    /// tumbling commanded ±250 N). That is a stale-IMU failsafe past its hold: the descent
+    /// law levels the vehicle on the resumed estimate, and the law restarts on it in the
+    /// recovery envelope, keeping what the estimator knows (what a cold start loses). A short
+    /// gap leaves the law in step.
     fn bridge_resume(&mut self, inp: &CycleInput) {
         let Some(from) = self.resumed_from_ns else {
             return;
@@ -1106,10 +1104,15 @@ impl ControllerTask {
             self.counters.instants_skipped += first_instant - self.next_instant;
             self.next_instant = first_instant;
         }
-        let commands_missing_ns = inp.scheduled_ns.saturating_sub(self.resumed_cycle_ns);
-        // Unless the descent law is flying already. (`descended` alone stays set after a
-        // descent was left: a second kill after a recovered one was flown on by the law, whose
-        // observers the gap had put off, and it commanded ±2600 N in a real-time soak.)
+    }
+
+    /// Resumed `now_ns`, with no command out since the checkpoint's cycle: past the stale
+    /// limit the plant flew its stale-command action, and the descent law takes over before
+    /// the first cycle (which would otherwise fly the law caught up across the gap, and feed
+    /// its command to the descent's trim: ±2600 N in a real-time soak). Unless the descent
+    /// law is flying already (`descended` alone stays set after a descent was left).
+    fn judge_restart_gap(&mut self, now_ns: u64, ckpt_cycle_ns: u64) {
+        let commands_missing_ns = now_ns.saturating_sub(ckpt_cycle_ns);
         let descending = self.mode.cause().is_some() && self.mode.descended();
         if commands_missing_ns > self.stale_ns && !descending {
             self.mode.after_restart_gap();
