@@ -2,12 +2,14 @@
 
 use crate::invalid::InvalidReason;
 use crate::names::Topic;
+use bytemuck::{Pod, Zeroable};
 use iceoryx2::prelude::*;
+use serde::Serialize;
 
 /// Identity and timing of one message. All times are CLOCK_MONOTONIC ns, the one clock of a
 /// run, so ages and latencies are differences across processes.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend, Pod, Zeroable, Serialize)]
 #[type_name("quad::Header")]
 pub struct Header {
     /// Identifies the run: a message from another (stale) run is rejected.
@@ -42,6 +44,17 @@ impl Header {
         }
         Ok(())
     }
+}
+
+/// The first message stamped after `stamp_ns` in a stamp-ordered run of them, else the
+/// newest: what a restarted controller checks its checkpoint against (the topic's history
+/// holds the restart gap, oldest first).
+pub fn first_stamped_after<M: Message>(messages: &[M], stamp_ns: u64) -> Option<M> {
+    messages
+        .iter()
+        .find(|m| m.header().stamp_ns > stamp_ns)
+        .or(messages.last())
+        .copied()
 }
 
 /// A message type of the stack: its topic, header access and payload checks.

@@ -16,9 +16,10 @@ pub mod runenv;
 pub mod seq;
 pub mod service;
 pub mod transport;
+pub mod wire;
 
 pub use drain::{drain_into, Drained};
-pub use header::{Header, Message};
+pub use header::{first_stamped_after, Header, Message};
 pub use inbox::{Inbox, FUTURE_TOLERANCE_NS};
 pub use invalid::InvalidReason;
 pub use messages::{

@@ -2,7 +2,7 @@
 //!
 //! Layout rules: `#[repr(C)]`, the [`Header`] first, `u8` fields last followed by explicit
 //! `reserved` bytes so there is no hidden padding and the size (part of iceoryx2's type
-//! identity) is visible. Flags and enums are `u8`, never `bool` or Rust enums: a foreign or
+//! identity) is visible (`bytemuck::Pod` checks it at compile time). Flags and enums are `u8`, never `bool` or Rust enums: a foreign or
 //! corrupt writer could put any byte in shared memory, and only a `u8` can hold it safely.
 //!
 //! Range limits are sanity bounds against absurd data (a sign error, an uninitialized
@@ -11,7 +11,9 @@
 use crate::header::{Header, Message};
 use crate::invalid::{check, check_flag, InvalidReason};
 use crate::names::Topic;
+use bytemuck::{Pod, Zeroable};
 use iceoryx2::prelude::*;
+use serde::Serialize;
 
 pub const POSITION_LIMIT_M: f64 = 1.0e5;
 pub const VELOCITY_LIMIT_MPS: f64 = 1.0e3;
@@ -53,7 +55,7 @@ pub mod state_index {
 
 /// The plant's true state (plant → sensors, recorder), at the plant rate.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Pod, Zeroable, Serialize)]
 #[type_name("quad::TruthState")]
 pub struct TruthState {
     pub header: Header,
@@ -122,7 +124,7 @@ impl_message!(TruthState, Topic::Truth);
 
 /// One IMU sample (sensors → controller), body frame.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Pod, Zeroable, Serialize)]
 #[type_name("quad::ImuSample")]
 pub struct ImuSample {
     pub header: Header,
@@ -131,6 +133,8 @@ pub struct ImuSample {
     /// Specific force (m/s²): acceleration minus gravity, in the body frame (hover: ≈ -g on z).
     pub accel: [f64; 3],
     /// Heading reference: magnetic-north unit vector in the body frame (yaw observability).
+    /// All zeros: no heading reference in this sample (magnetometer lost); a field vector is
+    /// never zero, and the gyro and accelerometer stay usable.
     pub mag: [f64; 3],
 }
 
@@ -155,7 +159,7 @@ pub const GPS_VEL_VALID: u8 = 2;
 
 /// One GPS fix (sensors → controller), NED.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Pod, Zeroable, Serialize)]
 #[type_name("quad::GpsSample")]
 pub struct GpsSample {
     pub header: Header,
@@ -198,7 +202,7 @@ pub const ALTITUDE_LIMIT_M: f64 = 1.0e5;
 
 /// One barometer sample (sensors → controller): pressure altitude, up, with the sensor's bias.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Pod, Zeroable, Serialize)]
 #[type_name("quad::BaroSample")]
 pub struct BaroSample {
     pub header: Header,
@@ -220,7 +224,7 @@ impl_message!(BaroSample, Topic::Baro);
 /// The sampled true state as the controller's measurement (sensors → controller), for the
 /// `truth` sensor profile: what the lockstep run hands the controller without emulated sensors.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Pod, Zeroable, Serialize)]
 #[type_name("quad::StateMeasurement")]
 pub struct StateMeasurement {
     pub header: Header,
@@ -290,7 +294,7 @@ wire_enum! {
 
 /// Rotor force command (controller → plant).
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Pod, Zeroable, Serialize)]
 #[type_name("quad::MotorCommand")]
 pub struct MotorCommand {
     pub header: Header,
@@ -371,7 +375,7 @@ impl FailsafeReason {
 
 /// One control cycle as the controller saw it (controller → recorder).
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Pod, Zeroable, Serialize)]
 #[type_name("quad::ControllerTelemetry")]
 pub struct ControllerTelemetry {
     pub header: Header,
@@ -469,7 +473,7 @@ wire_enum! {
 
 /// Running counters of one process (every process → supervisor), at about 1 Hz.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend, Pod, Zeroable, Serialize)]
 #[type_name("quad::HealthStats")]
 pub struct HealthStats {
     pub header: Header,
@@ -531,7 +535,7 @@ impl_message!(HealthStats, Topic::Health);
 
 /// Run control (supervisor → every process).
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend, Pod, Zeroable, Serialize)]
 #[type_name("quad::RunControl")]
 pub struct RunControl {
     pub header: Header,
@@ -574,7 +578,7 @@ pub const CHECKPOINT_WORDS: usize = 4096;
 /// `control_core::snapshot` words. A controller started in place of a crashed one resumes from
 /// the newest one it validates.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, Pod, Zeroable)]
 #[type_name("quad::ControllerCheckpoint")]
 pub struct ControllerCheckpoint {
     /// `stamp_ns`: the cycle's scheduled instant.

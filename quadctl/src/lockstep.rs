@@ -363,6 +363,11 @@ impl Lockstep {
         (c.imu_faulted, c.gps_faulted)
     }
 
+    /// The sensor stage's counters (samples produced, faulted, dropped).
+    pub fn stage_counters(&self) -> sensors::stage::StageCounters {
+        self.stage.counters()
+    }
+
     /// The controller task's configuration.
     pub fn task_config(&self) -> &rt_controller::task::ControllerTaskConfig {
         self.drive.task.config()
@@ -519,7 +524,7 @@ impl Lockstep {
         let now_ns = self.drive.stamp_ns(j);
         // The checkpoint is checked against the first sample after it (the history's).
         let after = self.checkpoint.as_ref().map_or(0, |c| c.newest_input_ns);
-        let imu = first_after(&self.drive.imu_q, after);
+        let imu = msgs::first_stamped_after(&self.drive.imu_q, after);
         let resumed = match (&self.checkpoint, o.resume) {
             (Some(c), true) => ControllerTask::resume(
                 cfg.clone(),
@@ -640,15 +645,6 @@ fn keep_history<M>(queue: &mut Vec<M>, topic: Topic) {
     if queue.len() > keep {
         queue.drain(..queue.len() - keep);
     }
-}
-
-/// The first IMU sample stamped after `stamp_ns`, else the newest.
-fn first_after(queue: &[ImuSample], stamp_ns: u64) -> Option<ImuSample> {
-    queue
-        .iter()
-        .find(|m| m.header.stamp_ns > stamp_ns)
-        .or(queue.last())
-        .copied()
 }
 
 /// The controller's drain of one topic: every message published by its wake-up, validated.

@@ -62,6 +62,14 @@ fn kinds() -> Vec<(Cell, [f64; 2])> {
         (Cell::Sensor(Gps, Wrong, 20.0), [1.0, 3.0]),
         // 0.3 s of extra latency.
         (Cell::Sensor(Gps, Delayed, 0.3), [1.0, 3.0]),
+        // The magnetometer alone: lost (NaN), stuck; the heading runs on the gyro.
+        (Cell::Sensor(Mag, Nan, 0.0), [3.0, 10.0]),
+        (Cell::Sensor(Mag, Stuck, 0.0), [3.0, 10.0]),
+        // The barometer (fitted for these cells): lost, NaN, stuck, a 5 m offset.
+        (Cell::Sensor(Baro, Intermittent, 1.0), [3.0, 10.0]),
+        (Cell::Sensor(Baro, Nan, 0.0), [3.0, 10.0]),
+        (Cell::Sensor(Baro, Stuck, 0.0), [3.0, 10.0]),
+        (Cell::Sensor(Baro, Wrong, 5.0), [3.0, 10.0]),
         (Cell::SensorsLoss, [0.3, 0.5]),
         (Cell::ControllerLoss, [0.02, 0.2]),
     ]
@@ -91,7 +99,10 @@ fn fly(cell: Cell, t0: f64, d: f64) -> (Vec<Sample>, Lockstep) {
         Cell::ControllerLoss => Vec::new(),
     };
     let cfg = common::lockstep_soak((t0 + d + SETTLE_S + 3.0).max(30.0), faults);
-    let scenario = cfg.scenario(&Scenario::paper());
+    let mut scenario = cfg.scenario(&Scenario::paper());
+    if let Cell::Sensor(Target::Baro, _, _) = cell {
+        scenario.sensors.barometer = Some(true);
+    }
     let mut sim = Lockstep::new(&scenario, ControllerKind::Adrc).expect("task");
     if let Cell::ControllerLoss = cell {
         sim.set_controller_outages(vec![ControllerOutage {
@@ -148,6 +159,18 @@ fn every_fault_at_every_mission_phase_is_survived_or_shows_its_reaction() {
                     .map(Sample::tracking_error_m)
                     .fold(0.0, f64::max);
                 worst_after = worst_after.max(if inverted { 0.0 } else { worst });
+                // The fault reached the vehicle's sensor, and the estimator saw it.
+                let c = sim.stage_counters();
+                match cell {
+                    Cell::Sensor(Target::Mag, _, _) => {
+                        let refused = sim.health().map_or(0, |h| h.mag_rejected.total());
+                        assert!(c.mag_faulted > 0 && refused > 0, "{}: {c:?}", cell.name());
+                    }
+                    Cell::Sensor(Target::Baro, _, _) => {
+                        assert!(c.baro_produced > 0 && c.baro_faulted > 0, "{c:?}")
+                    }
+                    _ => {}
+                }
                 let lost = sim.diverged_at.is_some();
                 let ok = !lost && (worst < BOUND_M || inverted);
                 excused += (inverted && !lost) as usize;

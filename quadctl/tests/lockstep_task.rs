@@ -433,8 +433,9 @@ fn imu_losses_across_the_disturbance_schedule_are_survived() {
     assert_eq!(inverted_cells, 3, "cells beyond the upright time");
 }
 
-/// A kill -9 of the controller process (200 ms until the supervisor's restart, the plant
-/// cutting the rotors after its 50 ms stale limit) at mission phases, flown by a task that
+/// A kill -9 of the controller process (200 ms until the new instance's first cycle, more
+/// than the real-time 80–150 ms of detection, exec and set-up; the plant cutting the rotors
+/// after its 50 ms stale limit) at mission phases, flown by a task that
 /// resumes the dead one's checkpoint or by a cold start.
 fn controller_kill_run(t0: f64, down_s: f64, resume: bool) -> (Vec<Sample>, Lockstep) {
     let cfg = common::lockstep_soak((t0 + 12.0).max(30.0), Vec::new());
@@ -466,7 +467,7 @@ fn worst_after(samples: &[Sample], t: f64) -> f64 {
 /// A kill -9 of the controller in flight at every phase of the looped paper mission (hover,
 /// the set-point steps at 5, 15, 40 and 45 s, the disturbance switches at 10, 20 and 30 s,
 /// the yaw turns at 25 and 50 s, the end of the disturbances at 60 s), paper sensors, with
-/// the supervisor's restart 200 ms later (the plant cuts the rotors after its 50 ms stale
+/// the new instance's first cycle 200 ms later (the plant cuts the rotors after its 50 ms stale
 /// limit, so the vehicle falls and tumbles for 150 ms). The new instance resumes the dead
 /// one's checkpoint, integrates the restart gap from the IMU topic's history and is back
 /// within 1 m of the reference 3 s after the kill, never lost. A cold start at the same

@@ -161,6 +161,40 @@ fn topic(timing: &serde_json::Value, topic: &str, sub: &str) -> serde_json::Valu
 
 // ---------------------------------------------------------------------------------------
 
+/// The run's flight record: every topic in `run.mcap`, complete, nothing dropped, and the
+/// independent Python `mcap` reader counts the recorder's numbers and validates every message
+/// against its channel's schema (`scripts/check-mcap.py`; CI installs `mcap` and `jsonschema`).
+fn check_flight_record(run_dir: &Path) {
+    let rec = json(&run_dir.join("record.json"));
+    assert_eq!(rec["complete"], true, "{rec}");
+    assert!(rec["error"].is_null(), "{rec}");
+    let ch = &rec["channels"];
+    let n = |t: &str, k: &str| ch[t][k].as_u64().unwrap_or(0);
+    for t in [
+        "/quad/motor",
+        "/quad/telemetry",
+        "/quad/truth",
+        "/quad/health",
+        "/quad/control",
+    ] {
+        assert!(n(t, "written") > 0, "{t}: {rec}");
+    }
+    assert!(
+        n("/quad/imu", "written") + n("/quad/measured", "written") > 0,
+        "{rec}"
+    );
+    for (t, c) in ch.as_object().expect("channels") {
+        assert_eq!(c["offered"], c["written"], "{t}: {c}");
+    }
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../scripts/check-mcap.py");
+    let o = Command::new("python3")
+        .arg(&script)
+        .arg(run_dir)
+        .output()
+        .expect("python3 runs");
+    assert!(o.status.success(), "{}", text(&o));
+}
+
 #[test]
 fn realtime_run_tracks_like_lockstep_and_writes_every_report() {
     let _g = serial();
@@ -180,6 +214,7 @@ fn realtime_run_tracks_like_lockstep_and_writes_every_report() {
         &[],
     );
     assert!(ls.status.success(), "{}", text(&ls));
+    check_flight_record(&d.path().join("rt"));
     let rt = json(&d.path().join("rt/summary.json"));
     // Same summary format as `quadctl sim`.
     for k in ["scenario", "duration_s", "seed", "wall_time_s"] {

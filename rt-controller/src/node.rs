@@ -266,12 +266,7 @@ where
     /// the newest: a restarted instance checks the checkpoint it resumes against the sample
     /// right after it (the topic's history holds the restart gap).
     pub fn first_imu_after(&self, stamp_ns: u64) -> Option<ImuSample> {
-        let drained = self.imu_buf.as_slice();
-        drained
-            .iter()
-            .find(|m| m.header.stamp_ns > stamp_ns)
-            .or(drained.last())
-            .copied()
+        msgs::first_stamped_after(self.imu_buf.as_slice(), stamp_ns)
     }
 
     /// Sequence gaps and refused messages over the sensor topics (health message).

@@ -923,10 +923,20 @@ impl ControllerTask {
         {
             return;
         }
-        // Heading from the magnetometer, the vehicle taken as level (failsafe levels it).
+        // Heading from the magnetometer, the vehicle taken as level (failsafe levels it);
+        // with the magnetometer lost, the old estimate's heading (the gyro kept it).
         let m = Vector3::from(imu.mag);
         let f = Vector3::from(self.cfg.mag_field_ned);
-        let yaw = (-m[1]).atan2(m[0]) - (f[1]).atan2(f[0]);
+        let usable = m.xy().norm() > 1e-3 && f.xy().norm() > 1e-3;
+        let yaw = match (&self.estimator, usable) {
+            (_, true) => (-m[1]).atan2(m[0]) - (f[1]).atan2(f[0]),
+            (Some(e), false) => {
+                e.output(self.seconds(imu.header.stamp_ns))
+                    .measurement
+                    .euler[2]
+            }
+            (None, false) => 0.0,
+        };
         let fix = GpsReading {
             stamp: self.seconds(gps.header.stamp_ns),
             position: Vector3::from(gps.pos_ned),
@@ -1089,11 +1099,20 @@ impl ControllerTask {
         let Some(from) = self.resumed_from_ns else {
             return;
         };
+        // The first sample from after the checkpoint (the history's older ones come first).
         let first = match self.cfg.source {
-            MeasurementSource::Estimator => inp.imu.first().map(|m| m.header.stamp_ns),
-            MeasurementSource::Truth => inp.measured.first().map(|m| m.header.stamp_ns),
+            MeasurementSource::Estimator => inp
+                .imu
+                .iter()
+                .map(|m| m.header.stamp_ns)
+                .find(|s| *s > from),
+            MeasurementSource::Truth => inp
+                .measured
+                .iter()
+                .map(|m| m.header.stamp_ns)
+                .find(|s| *s > from),
         };
-        let Some(first) = first.filter(|f| *f > from) else {
+        let Some(first) = first else {
             return;
         };
         self.resumed_from_ns = None;

@@ -308,10 +308,19 @@ impl<'a> Process<'a> {
             Ok(d) => d,
             Err(e) => return fail(name, exit::CONFIG)(e),
         };
+        let rt_started = now_ns();
         let status = match process::apply_rt(c, &self.rt, name) {
             Ok(s) => s,
             Err(code) => return code,
         };
+        if c.instance > 0 {
+            // A restart's cost, beside the set-up the process itself logs.
+            eprintln!(
+                "{name}: instance {}: real-time set-up (mlockall, priority) {:.1} ms",
+                c.instance,
+                now_ns().saturating_sub(rt_started) as f64 * 1e-6
+            );
+        }
         let health_every = (1_000_000_000 / period_ns).max(1);
         let mut prev_exec = 0u64;
         let mut injected_flagged = 0u64;

@@ -23,7 +23,9 @@ pub struct RealtimeSection {
     pub imu_grace_us: u64,
     /// Restarts allowed per crashed process (0 = never restart).
     pub max_restarts: u32,
-    /// Delay before a crashed process is restarted (ms).
+    /// Delay before a crashed process is restarted (ms). None by default: a controller
+    /// restart races the vehicle's tilt (motors held, the paper's 0.1 N m moments take it
+    /// to 1 rad in 0.38 s), and a crash loop ends at `max_restarts` anyway.
     pub restart_delay_ms: u64,
     /// Time between starting the processes and the shared start instant (s).
     pub startup_margin_s: f64,
@@ -45,7 +47,7 @@ impl Default for RealtimeSection {
             trigger: TriggerMode::default(),
             imu_grace_us: DEFAULT_IMU_GRACE_US,
             max_restarts: 3,
-            restart_delay_ms: 200,
+            restart_delay_ms: 0,
             startup_margin_s: 1.0,
             stale_command: None,
             controller: ProcessRealtime::controller(),

@@ -5,7 +5,7 @@
 //! ```toml
 //! [[faults]]
 //! t = 30.0            # start (s of scenario time)
-//! target = "gps"      # gps | imu | baro | sensors | controller (or rt-controller) | plant-sim
+//! target = "gps"      # gps | imu | mag | baro | sensors | controller (or rt-controller) | plant-sim
 //! kind = "wrong"      # see `FaultKind`
 //! duration = 5.0      # s (0 = instantaneous: kill)
 //! value = 20.0        # kind-specific magnitude (see `FaultKind`)
@@ -22,6 +22,8 @@ use std::fmt;
 pub enum Target {
     Gps,
     Imu,
+    /// The magnetometer alone (the IMU's heading channel); gyro and accelerometer stay good.
+    Mag,
     Baro,
     Sensors,
     /// The controller process; `rt-controller` (its binary's name) is accepted too.
@@ -41,9 +43,9 @@ pub enum FaultKind {
     Wrong,
     /// GPS: `value` seconds of extra latency.
     Delayed,
-    /// GPS/barometer: each sample lost with probability `value` (1 = lost).
+    /// GPS/barometer/magnetometer: each sample lost with probability `value` (1 = lost).
     Intermittent,
-    /// IMU/barometer: NaN in every channel.
+    /// IMU/barometer/magnetometer: NaN in every channel.
     Nan,
     /// IMU: every channel at its range limit.
     Saturated,
@@ -75,10 +77,11 @@ impl FaultKind {
     pub fn targets(self) -> &'static [Target] {
         use Target::*;
         match self {
-            FaultKind::Stuck => &[Gps, Imu, Baro],
-            FaultKind::Wrong | FaultKind::Intermittent => &[Gps, Baro],
+            FaultKind::Stuck => &[Gps, Imu, Mag, Baro],
+            FaultKind::Wrong => &[Gps, Baro],
+            FaultKind::Intermittent => &[Gps, Baro, Mag],
             FaultKind::Garbage | FaultKind::Delayed => &[Gps],
-            FaultKind::Nan => &[Imu, Baro],
+            FaultKind::Nan => &[Imu, Mag, Baro],
             FaultKind::Saturated => &[Imu],
             FaultKind::Kill | FaultKind::Stop => &[Sensors, Controller, PlantSim],
             FaultKind::Overrun => &[Controller],
@@ -91,6 +94,7 @@ impl fmt::Display for Target {
         f.write_str(match self {
             Target::Gps => "gps",
             Target::Imu => "imu",
+            Target::Mag => "mag",
             Target::Baro => "baro",
             Target::Sensors => "sensors",
             Target::Controller => "controller",
@@ -232,14 +236,18 @@ impl FaultSchedule {
 pub struct SensorFaultInjector {
     faults: Vec<Fault>,
     last_imu: Option<ImuReading>,
+    last_mag: Option<Vector3<f64>>,
     last_gps: Option<GpsReading>,
     last_baro: Option<BaroReading>,
     garbage_turn: u32,
     rng: Stream,
     /// The barometer's own stream: its faults never shift the GPS's draws.
     baro_rng: Stream,
+    /// The magnetometer's own stream, likewise.
+    mag_rng: Stream,
     /// Samples a fault altered or dropped, per target.
     pub imu_altered: u64,
+    pub mag_altered: u64,
     pub gps_altered: u64,
     pub baro_altered: u64,
 }
@@ -250,16 +258,24 @@ impl SensorFaultInjector {
             faults: schedule
                 .faults
                 .iter()
-                .filter(|f| matches!(f.target, Target::Gps | Target::Imu | Target::Baro))
+                .filter(|f| {
+                    matches!(
+                        f.target,
+                        Target::Gps | Target::Imu | Target::Mag | Target::Baro
+                    )
+                })
                 .copied()
                 .collect(),
             last_imu: None,
+            last_mag: None,
             last_gps: None,
             last_baro: None,
             garbage_turn: 0,
             rng: Stream::new(seed, 300),
             baro_rng: Stream::new(seed, 301),
+            mag_rng: Stream::new(seed, 302),
             imu_altered: 0,
+            mag_altered: 0,
             gps_altered: 0,
             baro_altered: 0,
         }
@@ -308,7 +324,29 @@ impl SensorFaultInjector {
         {
             self.last_imu = Some(out);
         }
-        out
+        self.mag(out)
+    }
+
+    /// The magnetometer's part of an IMU sample: a lost reading is NaN here, as a driver
+    /// reports it; `wire::imu` publishes it as "no heading reference".
+    fn mag(&mut self, mut s: ImuReading) -> ImuReading {
+        let Some(f) = self.active(Target::Mag, s.stamp) else {
+            self.last_mag = Some(s.mag);
+            return s;
+        };
+        self.mag_altered += 1;
+        match f.kind {
+            FaultKind::Stuck => s.mag = self.last_mag.unwrap_or(s.mag),
+            FaultKind::Nan => s.mag = Vector3::repeat(f64::NAN),
+            FaultKind::Intermittent if self.mag_rng.uniform(0.0, 1.0) < f.value => {
+                s.mag = Vector3::repeat(f64::NAN)
+            }
+            _ => {}
+        }
+        if f.kind != FaultKind::Stuck {
+            self.last_mag = Some(s.mag);
+        }
+        s
     }
 
     /// The GPS sample as the faulty receiver delivers it: `None` when lost, otherwise the

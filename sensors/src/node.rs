@@ -34,6 +34,7 @@ pub struct SensorsExtra {
     /// Samples a scheduled sensor fault altered or dropped.
     pub imu_faulted: u64,
     pub gps_faulted: u64,
+    pub mag_faulted: u64,
     pub measured_published: u64,
     pub baro_published: u64,
     pub baro_faulted: u64,
@@ -198,6 +199,7 @@ impl SensorsNode {
         let c = self.stage.counters();
         self.x.imu_faulted = c.imu_faulted;
         self.x.gps_faulted = c.gps_faulted;
+        self.x.mag_faulted = c.mag_faulted;
         self.x.baro_faulted = c.baro_faulted;
     }
 }

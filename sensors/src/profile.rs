@@ -94,6 +94,36 @@ impl SensorsConfig {
         if self.profile == SensorProfile::Truth || self.barometer == Some(false) {
             return None;
         }
-        self.baro.or_else(|| self.profile.baro())
+        // `barometer = true` on a profile without one fits the consumer barometer.
+        self.baro
+            .or_else(|| self.profile.baro())
+            .or_else(|| (self.barometer == Some(true)).then(BaroConfig::consumer))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_barometer_asked_for_is_fitted_on_every_profile_but_truth() {
+        let with = |profile, barometer| SensorsConfig {
+            profile,
+            barometer,
+            ..Default::default()
+        };
+        for p in [
+            SensorProfile::Paper,
+            SensorProfile::Rtk,
+            SensorProfile::Realistic,
+        ] {
+            assert!(with(p, Some(true)).baro_config().is_some(), "{p:?}");
+            assert!(with(p, Some(false)).baro_config().is_none(), "{p:?}");
+        }
+        assert!(with(SensorProfile::Paper, None).baro_config().is_none());
+        assert!(with(SensorProfile::Realistic, None).baro_config().is_some());
+        assert!(with(SensorProfile::Truth, Some(true))
+            .baro_config()
+            .is_none());
     }
 }

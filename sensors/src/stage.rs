@@ -47,6 +47,8 @@ pub struct StageCounters {
     /// Samples a scheduled fault altered or dropped.
     pub imu_faulted: u64,
     pub gps_faulted: u64,
+    /// IMU samples whose magnetometer reading a fault altered or dropped.
+    pub mag_faulted: u64,
     /// Barometer samples taken, and altered or dropped by a fault.
     pub baro_produced: u64,
     pub baro_faulted: u64,
@@ -240,6 +242,7 @@ impl SensorStage {
                 gps_delay_overflow: *delay_overflow,
                 imu_faulted: faults.imu_altered,
                 gps_faulted: faults.gps_altered,
+                mag_faulted: faults.mag_altered,
             },
         }
     }

@@ -9,12 +9,20 @@ use msgs::{
     BaroSample, GpsSample, Header, ImuSample, StateMeasurement, GPS_POS_VALID, GPS_VEL_VALID,
 };
 
+/// A magnetometer reading that is not finite is published as zeros, the message's "no
+/// heading reference": one lost channel must not cost the controller its gyro and
+/// accelerometer (the message refuses NaN anywhere).
 pub fn imu(run_id: u64, seq: u64, stamp_ns: u64, publish_ns: u64, r: &ImuReading) -> ImuSample {
+    let mag = if r.mag.iter().all(|m| m.is_finite()) {
+        r.mag.into()
+    } else {
+        [0.0; 3]
+    };
     ImuSample {
         header: Header::new(run_id, seq, stamp_ns, publish_ns),
         gyro: r.gyro.into(),
         accel: r.accel.into(),
-        mag: r.mag.into(),
+        mag,
     }
 }
 

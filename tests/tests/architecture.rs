@@ -162,3 +162,11 @@ fn the_check_sees_transitive_dependencies() {
         assert!(c.contains(d), "quadctl's closure lacks {d}: {c:?}");
     }
 }
+
+#[test]
+fn no_real_time_process_links_the_flight_record() {
+    let g = Graph::load();
+    for p in ["rt-controller", "sensors", "plant-sim", "rt-runtime"] {
+        g.assert_free_of(p, &["flight-record", "mcap"]);
+    }
+}

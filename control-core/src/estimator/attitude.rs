@@ -91,14 +91,15 @@ impl AttitudeFilter {
     }
 
     /// One update over `dt` with the gyro, the measured specific force, the NED bias the
-    /// position observer currently attributes to the accelerometer, and the magnetometer.
+    /// position observer currently attributes to the accelerometer, and the magnetometer
+    /// (`None`: lost, so the heading runs on the gyro alone).
     pub fn update(
         &mut self,
         dt: f64,
         gyro: &Vector3<f64>,
         accel: &Vector3<f64>,
         accel_bias_ned: &Vector3<f64>,
-        mag: &Vector3<f64>,
+        mag: Option<&Vector3<f64>>,
     ) {
         let r = self.q.to_rotation_matrix();
         let s_meas = r * accel;
@@ -110,14 +111,16 @@ impl AttitudeFilter {
             e_ned[0] = self.tilt_gain * c[0];
             e_ned[1] = self.tilt_gain * c[1];
         }
-        let m = r * mag;
-        let (mh, rh) = (
-            Vector3::new(m[0], m[1], 0.0),
-            Vector3::new(self.mag_ref[0], self.mag_ref[1], 0.0),
-        );
-        let den = mh.norm() * rh.norm();
-        if den > 1e-6 {
-            e_ned[2] = self.yaw_gain * mh.cross(&rh)[2] / den;
+        if let Some(mag) = mag {
+            let m = r * mag;
+            let (mh, rh) = (
+                Vector3::new(m[0], m[1], 0.0),
+                Vector3::new(self.mag_ref[0], self.mag_ref[1], 0.0),
+            );
+            let den = mh.norm() * rh.norm();
+            if den > 1e-6 {
+                e_ned[2] = self.yaw_gain * mh.cross(&rh)[2] / den;
+            }
         }
         let e_body = r.inverse() * e_ned;
         if self.learn_bias {
@@ -180,10 +183,30 @@ mod tests {
                 &Vector3::zeros(),
                 &Vector3::new(0.0, 0.0, -9.81),
                 &Vector3::zeros(),
-                &mag_ref,
+                Some(&mag_ref),
             );
         }
         assert!(f.euler()[2].abs() < 1e-3, "{}", f.euler()[2]);
+    }
+
+    #[test]
+    fn without_the_magnetometer_the_heading_runs_on_the_gyro() {
+        let mag_ref = Vector3::new(0.5, 0.0, 0.866);
+        let mut f = AttitudeFilter::new(&Vector3::new(0.0, 0.0, 0.3), &mag_ref, 0.5, 1.0, 0.1);
+        let r = Vector3::new(0.0, 0.0, 0.2);
+        for _ in 0..100 {
+            f.update(
+                0.01,
+                &r,
+                &Vector3::new(0.0, 0.0, -9.81),
+                &Vector3::zeros(),
+                None,
+            );
+        }
+        // 0.3 rad plus 1 s at 0.2 rad/s; the level tilt is untouched.
+        assert!((f.euler()[2] - 0.5).abs() < 1e-9, "{}", f.euler());
+        assert!(f.euler().xy().norm() < 1e-9, "{}", f.euler());
+        assert_eq!(f.gyro_bias()[2], 0.0);
     }
 
     #[test]
@@ -196,7 +219,7 @@ mod tests {
             // A perfect position observer: it attributes to "bias" exactly what the attitude
             // error makes R̂ f_b differ from the true NED specific force.
             let b_n = f.quaternion().to_rotation_matrix() * f_b - f_b;
-            f.update(0.01, &bias, &f_b, &b_n, &mag_ref);
+            f.update(0.01, &bias, &f_b, &b_n, Some(&mag_ref));
         }
         assert!((f.gyro_bias() - bias).norm() < 1e-5, "{}", f.gyro_bias());
         assert!(f.euler().norm() < 1e-4, "{}", f.euler());
@@ -214,7 +237,7 @@ mod tests {
                 &Vector3::zeros(),
                 &Vector3::new(0.0, 0.0, -9.81),
                 &bias,
-                &Vector3::x(),
+                Some(&Vector3::x()),
             );
         }
         let s = f.quaternion().to_rotation_matrix() * Vector3::new(0.0, 0.0, -9.81);

@@ -24,6 +24,8 @@ pub struct EstimatorHealth {
     pub time_since_imu: f64,
     pub gps_accepted: u64,
     pub imu_rejected: RejectCounts,
+    /// Magnetometer readings the heading did without (lost, out of range or stuck).
+    pub mag_rejected: RejectCounts,
     pub gps_rejected: RejectCounts,
     /// Barometer samples fused and refused (zero without a barometer).
     pub baro_accepted: u64,
@@ -171,13 +173,9 @@ impl Estimator {
         if held {
             self.attitude.coast(dt, &s.gyro);
         } else {
-            self.attitude.update(
-                dt,
-                &s.gyro,
-                &s.accel,
-                &Vector3::new(b[0], b[1], 0.0),
-                &s.mag,
-            );
+            let mag = self.gate.accept_mag(s).then_some(&s.mag);
+            self.attitude
+                .update(dt, &s.gyro, &s.accel, &Vector3::new(b[0], b[1], 0.0), mag);
         }
         // The tilt correction just explained part of the horizontal bias: move it over, so the
         // modelled acceleration R̂ f_b + g e3 − b is unchanged by it.
@@ -287,6 +285,7 @@ impl Estimator {
                 time_since_imu: now - self.last_imu.map_or(self.t0, |s| s.stamp),
                 gps_accepted: self.observer.accepted,
                 imu_rejected: self.gate.imu_rejected,
+                mag_rejected: self.gate.mag_rejected,
                 gps_rejected: self.gate.gps_rejected,
                 baro_accepted: self.observer.baro_accepted,
                 baro_rejected: self.gate.baro_rejected,

@@ -1,5 +1,7 @@
 //! Validation of incoming sensor samples: non-finite values, values outside the sensor's
-//! physical range, non-monotonic and duplicate stamps are rejected and counted.
+//! physical range, non-monotonic and duplicate stamps are rejected and counted. The
+//! magnetometer is judged on its own: a lost or stuck one costs the heading correction, not
+//! the IMU sample.
 
 use super::readings::{BaroReading, GpsReading, ImuReading};
 use crate::snapshot::{Snapshot, Snapshotable};
@@ -64,6 +66,9 @@ pub struct Limits {
     pub gyro: f64,
     pub accel: f64,
     pub mag: f64,
+    /// Below this norm the magnetometer reading is no reference (the message's zeros); the
+    /// field is normalized to about 1.
+    pub mag_min_norm: f64,
     pub position: f64,
     pub velocity: f64,
     /// Barometric altitude (m): beyond it the sample is garbage.
@@ -81,6 +86,7 @@ impl Default for Limits {
             gyro: 40.0,
             accel: 160.0,
             mag: 100.0,
+            mag_min_norm: 0.1,
             position: 1e5,
             velocity: 150.0,
             altitude: 1e4,
@@ -98,10 +104,13 @@ pub struct SampleGate {
     last_imu: Option<f64>,
     last_gps: Option<f64>,
     last_imu_values: Option<(Vector3<f64>, Vector3<f64>)>,
+    last_mag: Option<Vector3<f64>>,
     last_gps_values: Option<(Vector3<f64>, Vector3<f64>)>,
     last_baro: Option<(f64, f64)>,
     baro_repeats: u32,
     pub imu_rejected: RejectCounts,
+    /// Magnetometer readings not used for the heading (the IMU sample itself was accepted).
+    pub mag_rejected: RejectCounts,
     pub gps_rejected: RejectCounts,
     pub baro_rejected: RejectCounts,
 }
@@ -137,12 +146,12 @@ impl SampleGate {
 
     fn check_imu(&mut self, s: &ImuReading, frozen_rule: bool) -> bool {
         let c = &mut self.imu_rejected;
-        if !(s.stamp.is_finite() && finite3(&s.gyro) && finite3(&s.accel) && finite3(&s.mag)) {
+        if !(s.stamp.is_finite() && finite3(&s.gyro) && finite3(&s.accel)) {
             c.non_finite += 1;
             return false;
         }
         let l = &self.limits;
-        if s.gyro.amax() > l.gyro || s.accel.amax() > l.accel || s.mag.amax() > l.mag {
+        if s.gyro.amax() > l.gyro || s.accel.amax() > l.accel {
             c.out_of_range += 1;
             return false;
         }
@@ -163,6 +172,28 @@ impl SampleGate {
             return false;
         }
         self.last_imu = Some(s.stamp);
+        true
+    }
+
+    /// Whether an accepted IMU sample's magnetometer may correct the heading: finite, in
+    /// range, not the "no reference" zeros, and not a bit-identical copy of the previous
+    /// reading (its noise never repeats in all three axes: a stuck magnetometer). Counted
+    /// in `mag_rejected` when not.
+    pub fn accept_mag(&mut self, s: &ImuReading) -> bool {
+        let c = &mut self.mag_rejected;
+        if !finite3(&s.mag) {
+            c.non_finite += 1;
+            return false;
+        }
+        let n = s.mag.norm();
+        if s.mag.amax() > self.limits.mag || n < self.limits.mag_min_norm {
+            c.out_of_range += 1;
+            return false;
+        }
+        if self.last_mag.replace(s.mag) == Some(s.mag) {
+            c.frozen += 1;
+            return false;
+        }
         true
     }
 
@@ -251,12 +282,14 @@ impl Snapshotable for SampleGate {
         s.opt_f64(&mut self.last_gps);
         pair(s, &mut self.last_imu_values);
         pair(s, &mut self.last_gps_values);
+        s.option(&mut self.last_mag, Vector3::zeros(), |s, m| s.matrix(m));
         s.option(&mut self.last_baro, (0.0, 0.0), |s, (a, b)| {
             s.f64(a);
             s.f64(b);
         });
         s.u32(&mut self.baro_repeats);
         self.imu_rejected.snapshot(s);
+        self.mag_rejected.snapshot(s);
         self.gps_rejected.snapshot(s);
         self.baro_rejected.snapshot(s);
     }
@@ -317,6 +350,32 @@ mod tests {
 
     /// A stuck IMU's copies are refused without moving the stamp order on: the samples that
     /// bridge the outage afterwards, at the copies' instants, are still in order.
+    #[test]
+    fn a_lost_or_stuck_magnetometer_costs_the_heading_not_the_sample() {
+        let mut g = SampleGate::default();
+        let mut s = imu(0.01);
+        assert!(g.accept_imu(&s) && g.accept_mag(&s));
+        // The same reading again (new gyro/accel): stuck.
+        s = imu(0.02);
+        assert!(g.accept_imu(&s) && !g.accept_mag(&s));
+        for (t, m) in [
+            (0.03, Vector3::repeat(f64::NAN)),
+            (0.04, Vector3::zeros()),
+            (0.05, Vector3::new(1e3, 0.0, 0.0)),
+        ] {
+            let mut s = imu(t);
+            s.mag = m;
+            assert!(g.accept_imu(&s), "{m}");
+            assert!(!g.accept_mag(&s), "{m}");
+        }
+        s = imu(0.06);
+        s.mag[0] += 1e-3;
+        assert!(g.accept_imu(&s) && g.accept_mag(&s));
+        let c = g.mag_rejected;
+        assert_eq!((c.frozen, c.non_finite, c.out_of_range), (1, 1, 2));
+        assert_eq!(g.imu_rejected.total(), 0);
+    }
+
     #[test]
     fn frozen_copies_leave_the_stamp_order_to_the_bridge() {
         let mut g = SampleGate::default();

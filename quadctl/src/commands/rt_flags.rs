@@ -41,7 +41,7 @@ pub struct RtFlags {
     /// Restarts allowed per crashed process (0 = never restart) [default 3].
     #[arg(long)]
     pub max_restarts: Option<u32>,
-    /// Delay before a crashed process is restarted (ms) [default 200].
+    /// Delay before a crashed process is restarted (ms) [default 0].
     #[arg(long)]
     pub restart_delay_ms: Option<u64>,
     /// The plant treats a motor command older than this as stale (ms) [default 50].

@@ -7,6 +7,7 @@
 //! The supervisor runs SCHED_OTHER. It is the only process that cleans up dead iceoryx2 nodes
 //! (a file-system scan: never in an RT loop).
 
+pub mod flight_log;
 pub mod recorder;
 pub mod setup;
 pub mod supervisor;

@@ -2,8 +2,10 @@
 //! sample is matched with the plant's true state at the same scenario time and written as one
 //! row of `timeseries.csv` at once (flushed every half second, so a kill -9 loses little); the
 //! same rows become the lockstep [`Sample`]s the summary is computed from. Truth is also kept at
-//! 100 Hz in `truth.csv`, health messages per process, and mode changes as events.
+//! 100 Hz in `truth.csv`, health messages per process, and mode changes as events. Every
+//! topic also goes, message by message, into the flight record `run.mcap` ([`FlightLog`]).
 
+use super::flight_log::FlightLog;
 use crate::lockstep::{RunRecord, Sample};
 use anyhow::{Context, Result};
 use control_core::controller::{wrap_angle, ControllerKind};
@@ -66,6 +68,8 @@ pub struct RecorderStats {
     pub truth_rows: u64,
     pub failsafe_rows: u64,
     pub flushes: u64,
+    /// Rows (or flushes) a failed file write lost.
+    pub lost_rows: u64,
 }
 
 pub struct Recorder {
@@ -100,6 +104,12 @@ pub struct Recorder {
     last_plant_faults: u64,
     /// Newest scenario time seen in telemetry (s).
     pub newest_t: f64,
+    flight_log: Option<FlightLog>,
+    /// The flight record's outcome, once closed.
+    pub record_stats: Option<flight_record::RecordStats>,
+    /// The first failed write of the CSV files.
+    pub write_error: Option<String>,
+    out_dir: std::path::PathBuf,
 }
 
 impl Recorder {
@@ -131,7 +141,12 @@ impl Recorder {
         let mut h = vec!["t".to_string()];
         h.extend(STATE.iter().map(|s| s.to_string()));
         writeln!(truth_csv, "{}", h.join(","))?;
-        Ok(Self {
+        // Without a record the run still flies (and says why in its events).
+        let (flight_log, log_error) = match FlightLog::create(node, names, out_dir) {
+            Ok(f) => (Some(f), None),
+            Err(e) => (None, Some(format!("no flight record: {e:#}"))),
+        };
+        let mut r = Self {
             tel_sub: subscriber(&tel)?,
             truth_sub: subscriber(&truth)?,
             health_sub: subscriber(&health)?,
@@ -160,7 +175,15 @@ impl Recorder {
             last_mode: None,
             last_plant_faults: 0,
             newest_t: 0.0,
-        })
+            flight_log,
+            record_stats: None,
+            write_error: None,
+            out_dir: out_dir.to_path_buf(),
+        };
+        if let Some(e) = log_error {
+            r.event(None, e);
+        }
+        Ok(r)
     }
 
     pub fn event(&mut self, t: Option<f64>, what: impl Into<String>) {
@@ -174,6 +197,9 @@ impl Recorder {
     /// Drains every topic and writes what can be matched. `final_pass` matches everything
     /// still pending with the nearest truth.
     pub fn poll(&mut self, final_pass: bool) -> Result<()> {
+        if let Some(f) = self.flight_log.as_mut() {
+            f.poll();
+        }
         // Telemetry first: its truth sample was published before it, so draining truth
         // afterwards cannot miss it.
         loop {
@@ -202,7 +228,8 @@ impl Recorder {
                 if k.is_multiple_of(10) {
                     let mut row = vec![m.t.to_string()];
                     row.extend(m.state.iter().map(|v| v.to_string()));
-                    writeln!(self.truth_csv, "{}", row.join(","))?;
+                    let r = writeln!(self.truth_csv, "{}", row.join(","));
+                    self.note_write(r);
                     self.stats.truth_rows += 1;
                 }
                 self.ring.push_back(m);
@@ -245,18 +272,49 @@ impl Recorder {
     }
 
     pub fn flush(&mut self) -> Result<()> {
-        self.csv.flush()?;
-        self.truth_csv.flush()?;
+        let r = self.csv.flush().and_then(|_| self.truth_csv.flush());
+        self.note_write(r);
         self.last_flush = Instant::now();
         self.stats.flushes += 1;
         Ok(())
     }
 
-    /// Flushes and syncs the files (end of the run).
+    /// A failed file write (a full or failing disk) degrades the files, never the run: the
+    /// first error is an event, the rows are counted as lost, the supervisor flies on.
+    fn note_write(&mut self, r: std::io::Result<()>) {
+        if let Err(e) = r {
+            self.stats.lost_rows += 1;
+            if self.write_error.is_none() {
+                let what = format!("recorder: file write failed ({e}): rows lost from now on");
+                self.write_error = Some(e.to_string());
+                self.event(None, what);
+            }
+        }
+    }
+
+    /// Flushes and syncs the files (end of the run), ends the flight record and writes its
+    /// counts to `record.json`.
     pub fn close(&mut self) -> Result<()> {
+        if let Some(f) = self.flight_log.take() {
+            let stats = f.finish();
+            if let Some(e) = &stats.error {
+                self.event(None, format!("flight record cut short: {e}"));
+            }
+            // Best effort: on a full disk the counts are in timing.json's events only.
+            let _ = crate::report::write_atomic(
+                &self.out_dir,
+                "record.json",
+                &serde_json::to_vec_pretty(&stats).unwrap_or_default(),
+            );
+            self.record_stats = Some(stats);
+        }
         self.flush()?;
-        self.csv.get_ref().sync_all()?;
-        self.truth_csv.get_ref().sync_all()?;
+        let r = self
+            .csv
+            .get_ref()
+            .sync_all()
+            .and_then(|_| self.truth_csv.get_ref().sync_all());
+        self.note_write(r);
         Ok(())
     }
 
@@ -317,7 +375,8 @@ impl Recorder {
             self.stats.failsafe_rows += 1;
         }
         let row = csv_row(&sample, tel, truth.t);
-        writeln!(self.csv, "{}", row.join(","))?;
+        let r = writeln!(self.csv, "{}", row.join(","));
+        self.note_write(r);
         match &mut self.tap {
             Some(tap) => tap.push((sample, *tel)),
             None => self.samples.push(sample),

@@ -28,6 +28,9 @@ const TICK_NS: u64 = 10_000_000;
 /// Scenario time past the duration before the run is stopped (the last sample is at
 /// `duration`; a little more lets it reach the recorder).
 const END_MARGIN_S: f64 = 0.15;
+/// SCHED_FIFO priority of a real-time child's set-up: above every ordinary process, below
+/// every real-time loop (the others keep running while one restarts).
+const SETUP_PRIORITY: i32 = 1;
 /// How long children get to stop after SIGTERM before SIGKILL.
 const STOP_GRACE_NS: u64 = 3_000_000_000;
 
@@ -53,6 +56,10 @@ struct ChildProc {
     instances: Vec<InstanceInfo>,
     /// A restart is due at this CLOCK_MONOTONIC instant.
     restart_at: Option<u64>,
+    /// SCHED_FIFO priority the process starts with (its set-up, before it applies its own):
+    /// a restarted controller's set-up starved by ordinary load (a build) took 360 ms instead
+    /// of 40, and the vehicle, its motors held, tilted past recovery meanwhile.
+    setup_priority: Option<i32>,
 }
 
 impl ChildProc {
@@ -63,13 +70,29 @@ impl ChildProc {
             .open(&self.log)
             .with_context(|| format!("cannot open {}", self.log.display()))?;
         let log2 = log.try_clone()?;
-        let child = Command::new(&self.bin)
-            .args(&self.args)
+        let mut cmd = Command::new(&self.bin);
+        cmd.args(&self.args)
             .arg("--instance")
             .arg(self.instance.to_string())
             .stdin(Stdio::null())
             .stdout(Stdio::from(log))
-            .stderr(Stdio::from(log2))
+            .stderr(Stdio::from(log2));
+        if let Some(priority) = self.setup_priority {
+            use std::os::unix::process::CommandExt;
+            // SAFETY: the hook runs in the forked child before exec and only makes one
+            // async-signal-safe system call on a copied integer. Not granted (no privilege):
+            // the set-up runs at normal priority, and the process reports its own RT status.
+            unsafe {
+                cmd.pre_exec(move || {
+                    let param = libc::sched_param {
+                        sched_priority: priority,
+                    };
+                    libc::sched_setscheduler(0, libc::SCHED_FIFO, &param);
+                    Ok(())
+                });
+            }
+        }
+        let child = cmd
             .spawn()
             .with_context(|| format!("cannot start {}", self.bin.display()))?;
         self.instances.push(InstanceInfo {
@@ -288,7 +311,15 @@ fn supervise(
     let start_ns = now_ns() + (sc.realtime.startup_margin_s * 1e9) as u64;
     let [plant_args, sensor_args, ctrl_args] =
         child_argv(env, out, start_ns, &scenario_path, &config_path);
+    let rt = &sc.realtime;
     let mk = |name: &'static str, kind, args| ChildProc {
+        setup_priority: match kind {
+            ProcessKind::Controller => rt.controller.priority,
+            ProcessKind::Sensors => rt.sensors.priority,
+            _ => rt.plant.priority,
+        }
+        .gt(&0)
+        .then_some(SETUP_PRIORITY),
         name,
         kind,
         bin: bins.join(name),

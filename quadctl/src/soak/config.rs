@@ -230,6 +230,8 @@ pub fn expected_reaction(f: &Fault, l: &ReactionLimits) -> Reaction {
         (Target::Imu, _) => Reaction::FailsafeWithin(imu_lost),
         // The vertical falls back to the GPS alone.
         (Target::Baro, _) => Reaction::NoFailsafe,
+        // The heading runs on the gyro alone.
+        (Target::Mag, _) => Reaction::NoFailsafe,
         // Process faults: the real-time soak.
         _ => Reaction::FailsafeWithin(imu_lost),
     }

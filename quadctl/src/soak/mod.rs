@@ -109,7 +109,7 @@ pub fn run_lockstep(
     Ok(r)
 }
 
-/// Registers the expected reaction of every GPS and IMU fault with the monitor (lockstep and
+/// Registers the expected reaction of every sensor fault (GPS, IMU, magnetometer, barometer) with the monitor (lockstep and
 /// real time judge them alike, on the controller's time).
 fn expect_sensor_fault_reactions(
     monitor: &mut SoakMonitor,
@@ -117,10 +117,12 @@ fn expect_sensor_fault_reactions(
     limits: &ReactionLimits,
 ) {
     use sensors::faults::Target;
-    for f in faults
-        .iter()
-        .filter(|f| matches!(f.target, Target::Gps | Target::Imu | Target::Baro))
-    {
+    for f in faults.iter().filter(|f| {
+        matches!(
+            f.target,
+            Target::Gps | Target::Imu | Target::Mag | Target::Baro
+        )
+    }) {
         let expectation = match expected_reaction(f, limits) {
             Reaction::FailsafeWithin(d) => monitor::Expectation::FailsafeBy(f.t + d),
             Reaction::NoFailsafe => monitor::Expectation::NoFailsafe,

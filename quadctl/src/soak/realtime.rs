@@ -307,7 +307,7 @@ impl RtSoak {
             .faults
             .faults
             .iter()
-            .filter(|f| !matches!(f.target, Target::Gps | Target::Imu))
+            .filter(|f| child_name(f.target).is_some())
         {
             let end = match f.kind {
                 FaultKind::Kill => f.t + restart_delay_s + KILL_RECOVERY_S,
@@ -331,7 +331,7 @@ impl RtSoak {
             .faults
             .faults
             .iter()
-            .filter(|f| !matches!(f.target, Target::Gps | Target::Imu))
+            .filter(|f| child_name(f.target).is_some())
             .map(|f| PendingFault {
                 f: *f,
                 out: outcome_of(f, opts, scenario, period),
@@ -972,7 +972,7 @@ pub fn run_realtime(
         .faults
         .faults
         .iter()
-        .find(|f| matches!(f.target, Target::Gps | Target::Imu))
+        .find(|f| matches!(f.target, Target::Gps | Target::Imu | Target::Mag))
     {
         if opts.scenario.sensors.profile == SensorProfile::Truth {
             anyhow::bail!(

@@ -34,6 +34,8 @@ fn main() {
 }
 
 fn run() -> Result<i32, i32> {
+    let t0 = now_ns();
+    let ms = |from: u64| now_ns().saturating_sub(from) as f64 * 1e-6;
     let started = shell::start::<Args>(NAME, |a| &a.child)?;
     let (args, c) = (&started.args, &started.args.child);
     let config_error = shell::fail(NAME, exit::CONFIG);
@@ -45,6 +47,7 @@ fn run() -> Result<i32, i32> {
         .map_err(|e| config_error(format!("scenario {}: {e}", c.scenario.display())))?;
     let task = ControllerTask::new(cfg.clone(), c.run_id, c.start_ns, c.instance > 0)
         .map_err(|e| config_error(e.to_string()))?;
+    let t_task = ms(t0);
     let process = Process::join(
         NAME,
         msgs::ProcessKind::Controller,
@@ -54,6 +57,7 @@ fn run() -> Result<i32, i32> {
     )?;
     let mut ports = ControllerNode::new(&process.node, process.env.names(), c.run_id)
         .map_err(process.fail(exit::IPC))?;
+    let t_ports = ms(t0);
     let (pacing, grace_ns) = rt.pacing(task.period_ns());
     ports.grace_ns = grace_ns;
     let path =
@@ -87,7 +91,12 @@ fn run() -> Result<i32, i32> {
         }
     };
     if c.instance > 0 {
-        eprintln!("{NAME}: instance {}: {start}", c.instance);
+        // The set-up's phases since exec: a restart is only as good as it is fast.
+        eprintln!(
+            "{NAME}: instance {}: {start} ({:.1} ms after exec: task {t_task:.1}, ports {t_ports:.1})",
+            c.instance,
+            ms(t0)
+        );
     }
     let mut controller =
         ControllerProcess::new(ports, task, rt.trigger).map_err(process.fail(exit::CONFIG))?;

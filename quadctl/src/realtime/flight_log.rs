@@ -1,0 +1,138 @@
+//! Every topic of a real-time run into `run.mcap` (`flight_record`): the recorder's own
+//! subscribers take each message as it arrives, valid or not (a replay must see what the
+//! controller saw), and hand it to the record's writer thread as JSON with its exact bytes.
+//! In the supervisor, never in a real-time loop; the writer's queue keeps a slow disk from
+//! stalling even the supervisor.
+
+use anyhow::Result;
+use bytemuck::Pod;
+use flight_record::{json_schema, message_json, ChannelSpec, FlightRecord, RecordStats};
+use msgs::iceoryx2::node::Node;
+use msgs::iceoryx2::port::subscriber::Subscriber;
+use msgs::{
+    open_service, subscriber, BaroSample, ControllerTelemetry, GpsSample, HealthStats, ImuSample,
+    Message, MotorCommand, RunControl, ServiceNames, StateMeasurement, Transport, TruthState,
+};
+use serde::Serialize;
+use std::path::Path;
+
+/// The record's file in the run directory.
+pub const FILE: &str = "run.mcap";
+/// The plant's 1 kHz truth is recorded at 100 Hz, like `truth.csv`: at full rate it would be
+/// 80 % of the file (650 B a message), and no replay needs it.
+pub const TRUTH_EVERY: u64 = 10;
+
+trait TopicDrain {
+    /// Takes every message waiting; returns how many.
+    fn drain(&mut self, record: &mut FlightRecord) -> u64;
+}
+
+struct Topic<M: Message> {
+    sub: Subscriber<Transport, M, ()>,
+    channel: usize,
+    /// Every how many messages one is recorded (1: all).
+    every: u64,
+    seen: u64,
+}
+
+impl<M: Message + Pod + Serialize> TopicDrain for Topic<M> {
+    fn drain(&mut self, record: &mut FlightRecord) -> u64 {
+        let mut n = 0;
+        while let Ok(Some(s)) = self.sub.receive() {
+            let m = *s.payload();
+            drop(s);
+            n += 1;
+            self.seen += 1;
+            if !(self.seen - 1).is_multiple_of(self.every) {
+                continue;
+            }
+            let h = *m.header();
+            if let Ok(json) = message_json(&m) {
+                record.offer(self.channel, wall_ns(), h.publish_ns, h.seq, json);
+            }
+        }
+        n
+    }
+}
+
+/// CLOCK_REALTIME (ns): the record's log time, so a viewer shows the flight's date; the
+/// messages keep their CLOCK_MONOTONIC stamps (the run's one clock) inside.
+fn wall_ns() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as u64)
+}
+
+/// The run's record.
+pub struct FlightLog {
+    record: FlightRecord,
+    topics: Vec<Box<dyn TopicDrain>>,
+}
+
+fn spec<M: Message + Serialize + Default>() -> ChannelSpec {
+    let name = format!(
+        "quad.{}",
+        std::any::type_name::<M>()
+            .rsplit("::")
+            .next()
+            .unwrap_or("?")
+    );
+    ChannelSpec {
+        topic: format!("/quad/{}", M::TOPIC.suffix()),
+        schema: json_schema::<M>(&name),
+        schema_name: name,
+    }
+}
+
+impl FlightLog {
+    /// Subscribes every topic but the checkpoints (32 KiB per cycle, the controller's own
+    /// business) and creates `dir/run.mcap`.
+    pub fn create(node: &Node<Transport>, names: &ServiceNames, dir: &Path) -> Result<Self> {
+        let mut specs = Vec::new();
+        let mut topics: Vec<Box<dyn TopicDrain>> = Vec::new();
+        fn add<M: Message + Pod + Serialize + Default>(
+            node: &Node<Transport>,
+            names: &ServiceNames,
+            specs: &mut Vec<ChannelSpec>,
+            topics: &mut Vec<Box<dyn TopicDrain>>,
+        ) -> Result<()> {
+            let svc = open_service::<_, M>(node, names)?;
+            let every = if M::TOPIC == msgs::Topic::Truth {
+                TRUTH_EVERY
+            } else {
+                1
+            };
+            topics.push(Box::new(Topic::<M> {
+                sub: subscriber(&svc)?,
+                channel: specs.len(),
+                every,
+                seen: 0,
+            }));
+            specs.push(spec::<M>());
+            Ok(())
+        }
+        add::<ImuSample>(node, names, &mut specs, &mut topics)?;
+        add::<GpsSample>(node, names, &mut specs, &mut topics)?;
+        add::<BaroSample>(node, names, &mut specs, &mut topics)?;
+        add::<StateMeasurement>(node, names, &mut specs, &mut topics)?;
+        add::<MotorCommand>(node, names, &mut specs, &mut topics)?;
+        add::<ControllerTelemetry>(node, names, &mut specs, &mut topics)?;
+        add::<TruthState>(node, names, &mut specs, &mut topics)?;
+        add::<HealthStats>(node, names, &mut specs, &mut topics)?;
+        add::<RunControl>(node, names, &mut specs, &mut topics)?;
+        let record = FlightRecord::create(&dir.join(FILE), &specs)?;
+        Ok(Self { record, topics })
+    }
+
+    /// Drains every topic into the record.
+    pub fn poll(&mut self) -> u64 {
+        let rec = &mut self.record;
+        self.topics.iter_mut().map(|t| t.drain(rec)).sum()
+    }
+
+    /// Ends the record (after a last poll).
+    pub fn finish(mut self) -> RecordStats {
+        self.poll();
+        self.record.finish()
+    }
+}
