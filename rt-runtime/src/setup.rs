@@ -105,10 +105,21 @@ pub fn apply_with(cfg: &RtConfig, mode: PrivilegeMode) -> Result<RtStatus, RtErr
     }
 
     if let Some(p) = cfg.priority {
-        if simulated {
+        let refused = if simulated {
             failures.push((RtItem::Scheduler, eperm()));
+            true
         } else if let Err(reason) = set_fifo(p) {
             failures.push((RtItem::Scheduler, format!("priority {p}: {reason}")));
+            true
+        } else {
+            false
+        };
+        if refused {
+            // The set-up priority the supervisor starts a child with must not outlive a
+            // refusal: the loop runs where the warning says, at normal priority.
+            let param = libc::sched_param { sched_priority: 0 };
+            // SAFETY: sched_setscheduler reads the param it is given; lowering is always allowed.
+            unsafe { libc::sched_setscheduler(0, libc::SCHED_OTHER, &param) };
         }
     }
 
