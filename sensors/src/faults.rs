@@ -89,6 +89,13 @@ impl FaultKind {
     }
 }
 
+impl Target {
+    /// A sensor the emulators fault (not a process).
+    pub fn is_sensor(self) -> bool {
+        matches!(self, Target::Gps | Target::Imu | Target::Mag | Target::Baro)
+    }
+}
+
 impl fmt::Display for Target {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         f.write_str(match self {
@@ -258,12 +265,7 @@ impl SensorFaultInjector {
             faults: schedule
                 .faults
                 .iter()
-                .filter(|f| {
-                    matches!(
-                        f.target,
-                        Target::Gps | Target::Imu | Target::Mag | Target::Baro
-                    )
-                })
+                .filter(|f| f.target.is_sensor())
                 .copied()
                 .collect(),
             last_imu: None,

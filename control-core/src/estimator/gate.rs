@@ -348,8 +348,6 @@ mod tests {
         );
     }
 
-    /// A stuck IMU's copies are refused without moving the stamp order on: the samples that
-    /// bridge the outage afterwards, at the copies' instants, are still in order.
     #[test]
     fn a_lost_or_stuck_magnetometer_costs_the_heading_not_the_sample() {
         let mut g = SampleGate::default();
@@ -376,6 +374,8 @@ mod tests {
         assert_eq!(g.imu_rejected.total(), 0);
     }
 
+    /// A stuck IMU's copies are refused without moving the stamp order on: the samples that
+    /// bridge the outage afterwards, at the copies' instants, are still in order.
     #[test]
     fn frozen_copies_leave_the_stamp_order_to_the_bridge() {
         let mut g = SampleGate::default();

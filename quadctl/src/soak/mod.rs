@@ -109,20 +109,14 @@ pub fn run_lockstep(
     Ok(r)
 }
 
-/// Registers the expected reaction of every sensor fault (GPS, IMU, magnetometer, barometer) with the monitor (lockstep and
-/// real time judge them alike, on the controller's time).
+/// Registers the expected reaction of every sensor fault (GPS, IMU, magnetometer, barometer)
+/// with the monitor (lockstep and real time judge them alike, on the controller's time).
 fn expect_sensor_fault_reactions(
     monitor: &mut SoakMonitor,
     faults: &[sensors::faults::Fault],
     limits: &ReactionLimits,
 ) {
-    use sensors::faults::Target;
-    for f in faults.iter().filter(|f| {
-        matches!(
-            f.target,
-            Target::Gps | Target::Imu | Target::Mag | Target::Baro
-        )
-    }) {
+    for f in faults.iter().filter(|f| f.target.is_sensor()) {
         let expectation = match expected_reaction(f, limits) {
             Reaction::FailsafeWithin(d) => monitor::Expectation::FailsafeBy(f.t + d),
             Reaction::NoFailsafe => monitor::Expectation::NoFailsafe,
