@@ -6,7 +6,9 @@
 //! record (messages dropped and counted), never the process that records.
 
 pub mod encode;
+pub mod read;
 pub mod writer;
 
 pub use encode::{json_schema, message_from_raw, message_json, raw_of};
+pub use read::{decode, topic_of, ReadError, ReadSummary, RecordFile};
 pub use writer::{ChannelSpec, ChannelStats, FlightRecord, RecordError, RecordStats};

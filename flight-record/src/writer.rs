@@ -5,7 +5,7 @@ use std::collections::BTreeMap;
 use std::fs::File;
 use std::io::{BufWriter, Seek, Write};
 use std::path::{Path, PathBuf};
-use std::sync::mpsc::{sync_channel, Receiver, SyncSender, TrySendError};
+use std::sync::mpsc::{sync_channel, Receiver, SyncSender};
 use std::thread::JoinHandle;
 
 /// Messages waiting for the disk before new ones are dropped (about 10 s of a run's topics).
@@ -163,6 +163,31 @@ impl FlightRecord {
         sequence: u64,
         data: Vec<u8>,
     ) {
+        self.put(channel, log_time, publish_time, sequence, data, false);
+    }
+
+    /// Like [`FlightRecord::offer`], but waits for room in the queue: for a record written
+    /// offline (a replay's), where nothing must be dropped and nobody waits on the caller.
+    pub fn write(
+        &mut self,
+        channel: usize,
+        log_time: u64,
+        publish_time: u64,
+        sequence: u64,
+        data: Vec<u8>,
+    ) {
+        self.put(channel, log_time, publish_time, sequence, data, true);
+    }
+
+    fn put(
+        &mut self,
+        channel: usize,
+        log_time: u64,
+        publish_time: u64,
+        sequence: u64,
+        data: Vec<u8>,
+        wait: bool,
+    ) {
         let (Some(tx), Some(o)) = (self.tx.as_ref(), self.offered.get_mut(channel)) else {
             return;
         };
@@ -174,11 +199,13 @@ impl FlightRecord {
             sequence: sequence as u32,
             data,
         };
-        match tx.try_send(e) {
-            Ok(()) => {}
-            Err(TrySendError::Full(_)) | Err(TrySendError::Disconnected(_)) => {
-                self.dropped_full[channel] += 1;
-            }
+        let sent = if wait {
+            tx.send(e).is_ok()
+        } else {
+            tx.try_send(e).is_ok()
+        };
+        if !sent {
+            self.dropped_full[channel] += 1;
         }
     }
 

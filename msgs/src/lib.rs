@@ -5,6 +5,7 @@
 //! payload by name, size and alignment, and a struct defined twice (or renamed by a module
 //! move) would be refused as incompatible. No control logic lives here.
 
+pub mod cycle_record;
 pub mod drain;
 pub mod header;
 pub mod inbox;
@@ -18,6 +19,9 @@ pub mod service;
 pub mod transport;
 pub mod wire;
 
+pub use cycle_record::{
+    CycleRecord, CycleSamples, CycleStart, CYCLE_RECORD_BYTES, MAX_CYCLE_PARTS,
+};
 pub use drain::{drain_into, Drained};
 pub use header::{first_stamped_after, Header, Message};
 pub use inbox::{Inbox, FUTURE_TOLERANCE_NS};

@@ -8,7 +8,7 @@
 //! Range limits are sanity bounds against absurd data (a sign error, an uninitialized
 //! sample), not flight envelopes.
 
-use crate::header::{Header, Message};
+use crate::header::Header;
 use crate::invalid::{check, check_flag, InvalidReason};
 use crate::names::Topic;
 use bytemuck::{Pod, Zeroable};
@@ -30,20 +30,21 @@ pub const SCENARIO_TIME_LIMIT_S: f64 = 1.0e7;
 
 macro_rules! impl_message {
     ($t:ty, $topic:expr) => {
-        impl Message for $t {
-            const TOPIC: Topic = $topic;
-            fn header(&self) -> &Header {
+        impl $crate::header::Message for $t {
+            const TOPIC: $crate::names::Topic = $topic;
+            fn header(&self) -> &$crate::header::Header {
                 &self.header
             }
-            fn header_mut(&mut self) -> &mut Header {
+            fn header_mut(&mut self) -> &mut $crate::header::Header {
                 &mut self.header
             }
-            fn validate_payload(&self) -> Result<(), InvalidReason> {
+            fn validate_payload(&self) -> Result<(), $crate::invalid::InvalidReason> {
                 self.check_payload()
             }
         }
     };
 }
+pub(crate) use impl_message;
 
 /// Index of each state component in [`TruthState::state`] (the plant's vector order).
 pub mod state_index {
@@ -569,7 +570,7 @@ impl_message!(RunControl, Topic::Control);
 
 /// Version of the checkpoint's word layout: bumped whenever the state visited changes, so a
 /// controller of another build refuses the checkpoint instead of misreading it.
-pub const CHECKPOINT_VERSION: u32 = 1;
+pub const CHECKPOINT_VERSION: u32 = 2;
 /// Capacity of a checkpoint (64-bit words): 32 KiB.
 pub const CHECKPOINT_WORDS: usize = 4096;
 

@@ -21,10 +21,11 @@ pub enum Topic {
     Measured,
     Baro,
     Checkpoint,
+    Cycle,
 }
 
 impl Topic {
-    pub const ALL: [Topic; 10] = [
+    pub const ALL: [Topic; 11] = [
         Topic::Truth,
         Topic::Imu,
         Topic::Gps,
@@ -35,6 +36,7 @@ impl Topic {
         Topic::Measured,
         Topic::Baro,
         Topic::Checkpoint,
+        Topic::Cycle,
     ];
 
     pub fn suffix(self) -> &'static str {
@@ -49,6 +51,7 @@ impl Topic {
             Topic::Measured => "measured",
             Topic::Baro => "baro",
             Topic::Checkpoint => "checkpoint",
+            Topic::Cycle => "cycle",
         }
     }
 }
@@ -71,7 +74,7 @@ pub enum NameError {
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct ServiceNames {
     prefix: String,
-    names: [String; 10],
+    names: [String; Topic::ALL.len()],
 }
 
 impl ServiceNames {

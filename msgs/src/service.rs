@@ -85,6 +85,11 @@ impl Topic {
                 subscriber_max_buffer_size: 8,
                 ..base
             },
+            // 100 Hz (more parts after a stall) into the recorder, which may stall on file I/O.
+            Topic::Cycle => Qos {
+                subscriber_max_buffer_size: 512,
+                ..base
+            },
             // 32 KiB each: only the newest matters (a restarted controller's history sample).
             Topic::Checkpoint => Qos {
                 subscriber_max_buffer_size: 2,

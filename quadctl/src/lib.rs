@@ -9,6 +9,7 @@ pub mod margins;
 pub mod plots;
 pub mod progress;
 pub mod realtime;
+pub mod replay;
 pub mod report;
 pub mod soak;
 pub mod summary;

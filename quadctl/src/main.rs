@@ -34,6 +34,10 @@ enum Command {
     /// Delay, phase and gain margins of each controller's loop at hover (broken at the plant
     /// input, measured in lockstep), cross-checked by lockstep delay and motor-lag sweeps.
     Margins(commands::margins::MarginsArgs),
+    /// Feeds a real-time run's recorded controller inputs through the same controller task
+    /// and compares every motor command and telemetry message bit for bit with the record;
+    /// with --set, shows what another tuning would have done on the same inputs.
+    Replay(commands::replay::ReplayArgs),
 }
 
 fn main() {
@@ -51,6 +55,7 @@ fn main() {
         Command::Campaign(a) => commands::campaign::run(a),
         Command::Baselines(a) => commands::baselines::run(a),
         Command::Margins(a) => commands::margins::run(a),
+        Command::Replay(a) => commands::replay::run(a),
     };
     if let Err(e) = result {
         eprintln!("error: {e:#}");

@@ -176,6 +176,7 @@ fn check_flight_record(run_dir: &Path) {
         "/quad/truth",
         "/quad/health",
         "/quad/control",
+        "/quad/cycle",
     ] {
         assert!(n(t, "written") > 0, "{t}: {rec}");
     }

@@ -16,8 +16,9 @@ use msgs::iceoryx2::prelude::FileDescriptorBased;
 use msgs::iceoryx2::service::Service;
 use msgs::{
     drain_into, listener, open_event, open_service, publisher, subscriber, BaroSample,
-    ControllerTelemetry, Drained, GpsSample, ImuSample, Inbox, Message, MotorCommand, ServiceError,
-    ServiceNames, StateMeasurement, Topic,
+    ControllerTelemetry, CycleRecord, CycleSamples, CycleStart, Drained, GpsSample, Header,
+    ImuSample, Inbox, Message, MotorCommand, ServiceError, ServiceNames, StateMeasurement, Topic,
+    MAX_CYCLE_PARTS,
 };
 use rt_runtime::process::TopicStats;
 use rt_runtime::{now_ns, sleep_until_ns, wait_for_arrival, Arrival, ArrivalSource, Wake};
@@ -53,6 +54,16 @@ pub struct ControllerNode<S: Service> {
     baro_sub: Subscriber<S, BaroSample, ()>,
     motor_pub: Publisher<S, MotorCommand, ()>,
     telemetry_pub: Publisher<S, ControllerTelemetry, ()>,
+    cycle_pub: Publisher<S, CycleRecord, ()>,
+    /// The current cycle's record, packed after the task ran (set-up allocates it).
+    record_parts: Box<[CycleRecord; MAX_CYCLE_PARTS]>,
+    record_used: usize,
+    /// What every record of this instance carries, and the next one's start.
+    record_template: CycleRecord,
+    record_seq: u64,
+    /// Cycles whose inputs did not fit the record's parts (never expected: sized to the
+    /// drain buffers).
+    pub record_overflows: u64,
     pub imu: Inbox<ImuSample>,
     pub gps: Inbox<GpsSample>,
     pub measured: Inbox<StateMeasurement>,
@@ -94,6 +105,7 @@ where
         let baro_svc = open_service::<S, BaroSample>(node, names)?;
         let motor_svc = open_service::<S, MotorCommand>(node, names)?;
         let tel_svc = open_service::<S, ControllerTelemetry>(node, names)?;
+        let cycle_svc = open_service::<S, CycleRecord>(node, names)?;
         Ok(Self {
             imu_sub: subscriber(&imu_svc)?,
             imu_listener: listener(&open_event(node, names, Topic::Imu)?)?,
@@ -103,6 +115,16 @@ where
             baro_sub: subscriber(&baro_svc)?,
             motor_pub: publisher(&motor_svc)?,
             telemetry_pub: publisher(&tel_svc)?,
+            cycle_pub: publisher(&cycle_svc)?,
+            record_parts: Box::new([CycleRecord::default(); MAX_CYCLE_PARTS]),
+            record_used: 0,
+            record_template: CycleRecord {
+                header: Header::new(run_id, 0, 0, 0),
+                start: CycleStart::First as u8,
+                ..CycleRecord::default()
+            },
+            record_seq: 0,
+            record_overflows: 0,
             imu: Inbox::new(run_id),
             gps: Inbox::new(run_id),
             measured: Inbox::new(run_id),
@@ -209,6 +231,7 @@ where
             measured: self.meas_buf.as_slice(),
             baro: self.baro_buf.as_slice(),
         });
+        self.pack_record(wake, prev_exec_ns, &out);
         self.cycle_input = match source {
             MeasurementSource::Estimator => self.imu_buf.as_slice().last().map(|m| m.header),
             MeasurementSource::Truth => self.meas_buf.as_slice().last().map(|m| m.header),
@@ -260,6 +283,74 @@ where
         if self.telemetry_pub.send_copy(tel).is_err() {
             self.send_errors += 1;
         }
+        for k in 0..self.record_used {
+            let mut part = self.record_parts[k];
+            part.header.publish_ns = now_ns();
+            if self.cycle_pub.send_copy(part).is_err() {
+                self.send_errors += 1;
+            }
+        }
+        self.record_used = 0;
+    }
+
+    /// The instance and run start every cycle record names (set-up).
+    pub fn set_record_identity(&mut self, instance: u32, run_start_ns: u64) {
+        self.record_template.instance = instance;
+        self.record_template.run_start_ns = run_start_ns;
+    }
+
+    /// How this instance started, for its first cycle's record: `resumed` is the checkpoint's
+    /// cycle, the instant the resume was judged at and the IMU sample it was checked against.
+    pub fn set_record_start(&mut self, start: CycleStart, resumed: Option<(u64, u64, u64)>) {
+        let t = &mut self.record_template;
+        t.start = start as u8;
+        let (cycle, at, imu) = resumed.unwrap_or_default();
+        (t.resume_cycle, t.resume_ns, t.resume_imu_stamp_ns) = (cycle, at, imu);
+    }
+
+    /// The monitor's verdict of the cycle just run, for the next cycle's record.
+    pub fn note_verdict(&mut self, missed: bool, escalated: bool) {
+        let t = &mut self.record_template;
+        t.prev_verdict = 1;
+        t.prev_missed = missed as u8;
+        t.prev_escalated = escalated as u8;
+    }
+
+    /// Packs what the task was given this cycle into the record's parts (sent by `publish`).
+    fn pack_record(&mut self, wake: &Wake, prev_exec_ns: u64, out: &CycleOutput) {
+        let mut t = self.record_template;
+        t.header.seq = self.record_seq;
+        t.header.stamp_ns = wake.scheduled_ns.max(1);
+        t.cycle_index = wake.index;
+        t.scheduled_ns = wake.scheduled_ns;
+        t.woke_ns = wake.woke_ns;
+        t.lateness_ns = wake.lateness_ns;
+        t.prev_exec_ns = prev_exec_ns;
+        t.command_seq = out.command.header.seq;
+        let samples = CycleSamples {
+            imu: self.imu_buf.as_slice(),
+            gps: self.gps_buf.as_slice(),
+            baro: self.baro_buf.as_slice(),
+            measured: self.meas_buf.as_slice(),
+        };
+        match t.pack(&samples, &mut self.record_parts[..]) {
+            Some(n) => {
+                for (k, p) in self.record_parts[..n].iter_mut().enumerate() {
+                    p.header.seq = self.record_seq + k as u64;
+                }
+                self.record_seq += n as u64;
+                self.record_used = n;
+            }
+            None => {
+                self.record_overflows += 1;
+                self.record_used = 0;
+            }
+        }
+        // The start and the verdict belong to this cycle's record only.
+        let tpl = &mut self.record_template;
+        tpl.start = CycleStart::Continuing as u8;
+        (tpl.resume_cycle, tpl.resume_ns, tpl.resume_imu_stamp_ns) = (0, 0, 0);
+        (tpl.prev_verdict, tpl.prev_missed, tpl.prev_escalated) = (0, 0, 0);
     }
 
     /// The first IMU sample drained and not yet used that is stamped after `stamp_ns`, else

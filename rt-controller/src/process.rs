@@ -68,6 +68,8 @@ pub struct ControllerExtra {
     /// Failed waits on the input event (data-triggered).
     pub wait_errors: u64,
     pub drain_overflows: u64,
+    /// Cycles whose inputs did not fit their record (replay cannot reproduce them).
+    pub record_overflows: u64,
     pub grace_polls: u64,
     /// Newest sensor sample's stamp (IMU, or the sampled truth) → motor command sent.
     pub imu_to_command: HistogramSummary,
@@ -105,9 +107,11 @@ impl RtTask for ControllerProcess {
 
     fn after_cycle(&mut self, _wake: &Wake, verdict: &CycleVerdict) {
         self.task.note_deadline(verdict.missed);
-        if verdict.escalation == Some(EscalationAction::Failsafe) {
+        let escalated = verdict.escalation == Some(EscalationAction::Failsafe);
+        if escalated {
             self.task.escalate();
         }
+        self.ports.note_verdict(verdict.missed, escalated);
     }
 
     fn health(&self) -> HealthFields {
@@ -147,6 +151,7 @@ impl RtTask for ControllerProcess {
             receive_errors: self.ports.receive_errors,
             wait_errors: self.ports.wait_errors,
             drain_overflows: self.ports.drain_overflows(),
+            record_overflows: self.ports.record_overflows,
             grace_polls: self.ports.grace_polls,
             imu_to_command: HistogramSummary::of(&self.imu_to_command),
             publish_to_command: HistogramSummary::of(&self.publish_to_command),

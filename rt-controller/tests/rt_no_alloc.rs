@@ -347,8 +347,8 @@ fn controller_node_cycle_with_iceoryx2_io_allocates_nothing() {
     use msgs::iceoryx2::prelude::*;
     use msgs::Topic;
     use msgs::{
-        BaroSample, ControllerTelemetry, GpsSample, Header, HealthStats, ImuSample, MotorCommand,
-        RunControl, ServiceNames, Transport, GPS_POS_VALID, GPS_VEL_VALID,
+        BaroSample, ControllerTelemetry, CycleRecord, GpsSample, Header, HealthStats, ImuSample,
+        MotorCommand, RunControl, ServiceNames, Transport, GPS_POS_VALID, GPS_VEL_VALID,
     };
     use rt_controller::node::ControllerNode;
     use rt_controller::task::MeasurementSource;
@@ -390,6 +390,9 @@ fn controller_node_cycle_with_iceoryx2_io_allocates_nothing() {
     let health_sub =
         msgs::subscriber(&msgs::open_service::<_, HealthStats>(&node, &names).expect("svc"))
             .expect("health sub");
+    let cycle_sub =
+        msgs::subscriber(&msgs::open_service::<_, CycleRecord>(&node, &names).expect("svc"))
+            .expect("cycle record sub");
     let mut monitor = DeadlineMonitor::new(MonitorConfig::new(P)).expect("monitor");
     // Every cycle's checkpoint, into the store a restarted instance resumes from.
     let store_dir = tempfile::tempdir().expect("tempdir");
@@ -489,7 +492,8 @@ fn controller_node_cycle_with_iceoryx2_io_allocates_nothing() {
             assert_eq!(none, None);
             pc.add(w);
         }
-        let mut own = 2;
+        // Motor command, telemetry and the cycle's record (one part: one sample of each).
+        let mut own = 3;
         if k.is_multiple_of(100) {
             let (h, ()) = gated(|| {
                 let (seq_gaps, rejected) = ports.input_faults();
@@ -505,8 +509,12 @@ fn controller_node_cycle_with_iceoryx2_io_allocates_nothing() {
             own += 1;
         }
         // The receiving peers (plant, recorder).
-        let (rc, got) =
-            gated(|| drain_all(&motor_sub) + drain_all(&tel_sub) + drain_all(&health_sub));
+        let (rc, got) = gated(|| {
+            drain_all(&motor_sub)
+                + drain_all(&tel_sub)
+                + drain_all(&health_sub)
+                + drain_all(&cycle_sub)
+        });
         if counting {
             in_cycle.add(cy);
             in_publish.add(pc);
@@ -540,8 +548,9 @@ fn controller_node_cycle_with_iceoryx2_io_allocates_nothing() {
     assert_eq!(ports.send_errors, 0);
     assert_eq!(shell.send_errors, 0);
     assert_eq!(ports.receive_errors, 0);
-    // Motor + telemetry every cycle, health every 100th.
-    assert_eq!(received, 2 * ITERATIONS as u64 + (ITERATIONS / 100) as u64);
+    // Motor, telemetry and cycle record every cycle, health every 100th.
+    assert_eq!(received, 3 * ITERATIONS as u64 + (ITERATIONS / 100) as u64);
+    assert_eq!(ports.record_overflows, 0);
     let zero = Counts::default();
     assert_eq!(in_cycle, zero, "the controller cycle called the allocator");
     assert_eq!(

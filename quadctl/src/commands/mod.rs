@@ -9,6 +9,7 @@ pub mod doctor;
 pub mod eso_table;
 pub mod margins;
 pub mod noise_sweep;
+pub mod replay;
 pub mod rt_flags;
 pub mod run;
 pub mod sim;

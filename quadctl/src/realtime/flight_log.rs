@@ -10,8 +10,9 @@ use flight_record::{json_schema, message_json, ChannelSpec, FlightRecord, Record
 use msgs::iceoryx2::node::Node;
 use msgs::iceoryx2::port::subscriber::Subscriber;
 use msgs::{
-    open_service, subscriber, BaroSample, ControllerTelemetry, GpsSample, HealthStats, ImuSample,
-    Message, MotorCommand, RunControl, ServiceNames, StateMeasurement, Transport, TruthState,
+    open_service, subscriber, BaroSample, ControllerTelemetry, CycleRecord, GpsSample, HealthStats,
+    ImuSample, Message, MotorCommand, RunControl, ServiceNames, StateMeasurement, Transport,
+    TruthState,
 };
 use serde::Serialize;
 use std::path::Path;
@@ -69,7 +70,8 @@ pub struct FlightLog {
     topics: Vec<Box<dyn TopicDrain>>,
 }
 
-fn spec<M: Message + Serialize + Default>() -> ChannelSpec {
+/// The channel of `M`'s topic: `/quad/<topic>`, its JSON schema named `quad.<Type>`.
+pub fn spec<M: Message + Serialize + Default>() -> ChannelSpec {
     let name = format!(
         "quad.{}",
         std::any::type_name::<M>()
@@ -78,7 +80,7 @@ fn spec<M: Message + Serialize + Default>() -> ChannelSpec {
             .unwrap_or("?")
     );
     ChannelSpec {
-        topic: format!("/quad/{}", M::TOPIC.suffix()),
+        topic: flight_record::topic_of::<M>(),
         schema: json_schema::<M>(&name),
         schema_name: name,
     }
@@ -120,6 +122,7 @@ impl FlightLog {
         add::<TruthState>(node, names, &mut specs, &mut topics)?;
         add::<HealthStats>(node, names, &mut specs, &mut topics)?;
         add::<RunControl>(node, names, &mut specs, &mut topics)?;
+        add::<CycleRecord>(node, names, &mut specs, &mut topics)?;
         let record = FlightRecord::create(&dir.join(FILE), &specs)?;
         Ok(Self { record, topics })
     }

@@ -4,6 +4,7 @@
 //! the shell's loop.
 
 use clap::Parser;
+use msgs::CycleStart;
 use rt_controller::checkpoint_store::CheckpointStore;
 use rt_controller::node::ControllerNode;
 use rt_controller::process::ControllerProcess;
@@ -60,6 +61,7 @@ fn run() -> Result<i32, i32> {
     let t_ports = ms(t0);
     let (pacing, grace_ns) = rt.pacing(task.period_ns());
     ports.grace_ns = grace_ns;
+    ports.set_record_identity(c.instance.min(u32::MAX as u64) as u32, c.start_ns);
     let path =
         Path::new(msgs::runenv::SHM_DIR).join(format!("{}checkpoint", process.env.file_prefix()));
     let store = CheckpointStore::open(&path)
@@ -67,24 +69,28 @@ fn run() -> Result<i32, i32> {
         .map_err(process.fail(exit::IPC))?;
     // A restarted instance resumes the dead one's newest checkpoint, checked against a fresh
     // IMU sample (waited for up to three periods; it stays drained for the first cycle).
+    // Its first cycle's record says how, so a replay resumes the same checkpoint at the same
+    // instant.
     let (task, start) = if c.instance == 0 {
         (task, "first instance".to_string())
     } else {
+        ports.set_record_start(CycleStart::Cold, None);
         match store.newest() {
             None => (task, "cold start: no checkpoint".to_string()),
             Some(ckpt) => {
                 let period = task.period_ns();
                 let _ = ports.wait_for_input(cfg.source, now_ns().saturating_add(3 * period));
                 let imu = ports.first_imu_after(ckpt.newest_input_ns);
-                match ControllerTask::resume(
-                    cfg,
-                    c.run_id,
-                    c.start_ns,
-                    &ckpt,
-                    now_ns(),
-                    imu.as_ref(),
-                ) {
-                    Ok(resumed) => (resumed, "resumed".to_string()),
+                let at = now_ns();
+                match ControllerTask::resume(cfg, c.run_id, c.start_ns, &ckpt, at, imu.as_ref()) {
+                    Ok(resumed) => {
+                        let imu_stamp = imu.map_or(0, |s| s.header.stamp_ns);
+                        ports.set_record_start(
+                            CycleStart::Resumed,
+                            Some((ckpt.cycle_index, at, imu_stamp)),
+                        );
+                        (resumed, "resumed".to_string())
+                    }
                     Err(e) => (task, format!("cold start: {e}")),
                 }
             }
