@@ -26,7 +26,7 @@ def main(run_dir: Path) -> int:
     invalid = Counter()
     first_error = {}
     validators = {}
-    with open(run_dir / "run.mcap", "rb") as f:
+    with open(stats.get("path") or run_dir / "run.mcap", "rb") as f:
         reader = make_reader(f)
         for schema, channel, message in reader.iter_messages():
             topic = channel.topic

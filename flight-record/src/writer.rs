@@ -45,6 +45,9 @@ pub struct RecordStats {
     pub complete: bool,
     /// CPU time of the writer thread (s).
     pub writer_cpu_s: f64,
+    /// CPU time the recording process spent handing messages to the record (receive, JSON
+    /// encoding, queueing), when it measured it (s).
+    pub recorder_cpu_s: f64,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -114,7 +117,9 @@ impl FlightRecord {
         let opts = mcap::WriteOptions::new()
             .profile("")
             .library(concat!("quadctl flight-record ", env!("CARGO_PKG_VERSION")))
-            .compression(None);
+            // zstd: a third of the size for a fifth more writer CPU (docs/records.md,
+            // "Compression"); every MCAP reader named there decodes it.
+            .compression(Some(mcap::Compression::Zstd));
         let mut w = Some(opts.create(sink).map_err(|e| mcap_err("header", e))?);
         let mut ids = Vec::with_capacity(channels.len());
         for c in channels {
@@ -246,6 +251,7 @@ impl FlightRecord {
             error: out.error,
             complete: out.complete,
             writer_cpu_s: out.cpu_s,
+            recorder_cpu_s: 0.0,
         }
     }
 }
@@ -259,7 +265,8 @@ impl Drop for FlightRecord {
     }
 }
 
-fn thread_cpu_s() -> f64 {
+/// CPU time of the calling thread (s).
+pub fn thread_cpu_s() -> f64 {
     let mut ts = libc_timespec();
     // SAFETY: clock_gettime writes the timespec it is given.
     unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
@@ -421,13 +428,15 @@ mod tests {
     fn a_full_disk_cuts_the_record_and_counts_what_was_lost() {
         let disk = FillingDisk {
             buf: std::io::Cursor::new(Vec::new()),
-            room: 200_000,
+            room: 100_000,
         };
         let path = Path::new("filling-disk");
         let mut r = FlightRecord::with_sink(disk, path, &spec()).expect("create");
-        let json = message_json(&imu(1)).expect("json");
         for seq in 0..5_000 {
-            r.offer(0, seq, seq, seq, json.clone());
+            // Readings that differ like a sensor's, so the compressed chunks fill the disk.
+            let mut m = imu(seq);
+            m.accel = [(seq as f64 * 0.37).sin(), (seq as f64 * 1.3).cos(), 9.81];
+            r.offer(0, seq, seq, seq, message_json(&m).expect("json"));
         }
         let stats = r.finish();
         let c = stats.channels["/quad/imu"];

@@ -58,6 +58,10 @@ pub struct RtFlags {
     /// Time between starting the processes and the shared start instant (s) [default 1].
     #[arg(long)]
     pub startup_margin: Option<f64>,
+    /// Directory of the flight record `run.mcap` [default: the run directory]: a disk of its
+    /// own, so a record that fills it never costs the run's reports.
+    #[arg(long, value_name = "DIR")]
+    pub record_dir: Option<std::path::PathBuf>,
 }
 
 impl RtFlags {

@@ -60,6 +60,7 @@ pub fn run(a: RunArgs) -> Result<()> {
     }
     o.controller = a.controller.into();
     a.rt.apply(o.rt_mut())?;
+    o.record_dir = a.rt.record_dir.clone();
     o.progress = a.progress;
     o.bin_dir = a.bin_dir;
     if let Some(b) = a.ipc_base {

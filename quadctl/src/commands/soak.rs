@@ -139,6 +139,7 @@ fn run_realtime(a: &SoakArgs, base: &scenario::Scenario, cfg: &SoakConfig) -> Re
             ..Default::default()
         });
     a.rt.apply(rt)?;
+    o.record_dir = a.rt.record_dir.clone();
     o.bin_dir = a.bin_dir.clone();
     if let Some(b) = &a.ipc_base {
         o.ipc_base = b.clone();

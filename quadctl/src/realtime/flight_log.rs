@@ -28,9 +28,13 @@ trait TopicDrain {
     fn drain(&mut self, record: &mut FlightRecord) -> u64;
 }
 
+/// A channel derived from a recorded message (Foxglove's 3D schemas): its JSON at a log time.
+type Derive<M> = fn(&M, u64) -> Option<Vec<u8>>;
+
 struct Topic<M: Message> {
     sub: Subscriber<Transport, M, ()>,
     channel: usize,
+    derived: Vec<(usize, Derive<M>)>,
     /// Every how many messages one is recorded (1: all).
     every: u64,
     seen: u64,
@@ -48,8 +52,14 @@ impl<M: Message + Pod + Serialize> TopicDrain for Topic<M> {
                 continue;
             }
             let h = *m.header();
+            let log = wall_ns();
             if let Ok(json) = message_json(&m) {
-                record.offer(self.channel, wall_ns(), h.publish_ns, h.seq, json);
+                record.offer(self.channel, log, h.publish_ns, h.seq, json);
+            }
+            for (channel, derive) in &self.derived {
+                if let Some(json) = derive(&m, log) {
+                    record.offer(*channel, log, h.publish_ns, h.seq, json);
+                }
             }
         }
         n
@@ -68,6 +78,8 @@ fn wall_ns() -> u64 {
 pub struct FlightLog {
     record: FlightRecord,
     topics: Vec<Box<dyn TopicDrain>>,
+    /// The supervisor's CPU time in `poll` (s): the recorder's cost beside the writer thread's.
+    poll_cpu_s: f64,
 }
 
 /// The channel of `M`'s topic: `/quad/<topic>`, its JSON schema named `quad.<Type>`.
@@ -97,6 +109,7 @@ impl FlightLog {
             names: &ServiceNames,
             specs: &mut Vec<ChannelSpec>,
             topics: &mut Vec<Box<dyn TopicDrain>>,
+            derive: &[(&str, &str, serde_json::Value, Derive<M>)],
         ) -> Result<()> {
             let svc = open_service::<_, M>(node, names)?;
             let every = if M::TOPIC == msgs::Topic::Truth {
@@ -104,38 +117,91 @@ impl FlightLog {
             } else {
                 1
             };
+            specs.push(spec::<M>());
+            let channel = specs.len() - 1;
+            let derived = derive
+                .iter()
+                .map(|(topic, schema_name, schema, f)| {
+                    specs.push(ChannelSpec {
+                        topic: topic.to_string(),
+                        schema_name: schema_name.to_string(),
+                        schema: schema.clone(),
+                    });
+                    (specs.len() - 1, *f)
+                })
+                .collect();
             topics.push(Box::new(Topic::<M> {
                 sub: subscriber(&svc)?,
-                channel: specs.len(),
+                channel,
+                derived,
                 every,
                 seen: 0,
             }));
-            specs.push(spec::<M>());
             Ok(())
         }
-        add::<ImuSample>(node, names, &mut specs, &mut topics)?;
-        add::<GpsSample>(node, names, &mut specs, &mut topics)?;
-        add::<BaroSample>(node, names, &mut specs, &mut topics)?;
-        add::<StateMeasurement>(node, names, &mut specs, &mut topics)?;
-        add::<MotorCommand>(node, names, &mut specs, &mut topics)?;
-        add::<ControllerTelemetry>(node, names, &mut specs, &mut topics)?;
-        add::<TruthState>(node, names, &mut specs, &mut topics)?;
-        add::<HealthStats>(node, names, &mut specs, &mut topics)?;
-        add::<RunControl>(node, names, &mut specs, &mut topics)?;
-        add::<CycleRecord>(node, names, &mut specs, &mut topics)?;
+        use super::foxglove as fg;
+        add::<ImuSample>(node, names, &mut specs, &mut topics, &[])?;
+        add::<GpsSample>(node, names, &mut specs, &mut topics, &[])?;
+        add::<BaroSample>(node, names, &mut specs, &mut topics, &[])?;
+        add::<StateMeasurement>(node, names, &mut specs, &mut topics, &[])?;
+        add::<MotorCommand>(node, names, &mut specs, &mut topics, &[])?;
+        add::<ControllerTelemetry>(
+            node,
+            names,
+            &mut specs,
+            &mut topics,
+            &[
+                (
+                    fg::ESTIMATE_TOPIC,
+                    fg::POSE_SCHEMA,
+                    fg::pose_schema(),
+                    fg::estimate_pose,
+                ),
+                (
+                    fg::REFERENCE_TOPIC,
+                    fg::POSE_SCHEMA,
+                    fg::pose_schema(),
+                    fg::reference_pose,
+                ),
+            ],
+        )?;
+        add::<TruthState>(
+            node,
+            names,
+            &mut specs,
+            &mut topics,
+            &[(
+                fg::TF_TOPIC,
+                fg::TF_SCHEMA,
+                fg::tf_schema(),
+                fg::truth_transforms,
+            )],
+        )?;
+        add::<HealthStats>(node, names, &mut specs, &mut topics, &[])?;
+        add::<RunControl>(node, names, &mut specs, &mut topics, &[])?;
+        add::<CycleRecord>(node, names, &mut specs, &mut topics, &[])?;
         let record = FlightRecord::create(&dir.join(FILE), &specs)?;
-        Ok(Self { record, topics })
+        Ok(Self {
+            record,
+            topics,
+            poll_cpu_s: 0.0,
+        })
     }
 
     /// Drains every topic into the record.
     pub fn poll(&mut self) -> u64 {
+        let t0 = flight_record::writer::thread_cpu_s();
         let rec = &mut self.record;
-        self.topics.iter_mut().map(|t| t.drain(rec)).sum()
+        let n = self.topics.iter_mut().map(|t| t.drain(rec)).sum();
+        self.poll_cpu_s += flight_record::writer::thread_cpu_s() - t0;
+        n
     }
 
     /// Ends the record (after a last poll).
     pub fn finish(mut self) -> RecordStats {
         self.poll();
-        self.record.finish()
+        let mut stats = self.record.finish();
+        stats.recorder_cpu_s = self.poll_cpu_s;
+        stats
     }
 }

@@ -8,6 +8,7 @@
 //! (a file-system scan: never in an RT loop).
 
 pub mod flight_log;
+pub mod foxglove;
 pub mod recorder;
 pub mod setup;
 pub mod supervisor;
@@ -35,6 +36,8 @@ pub struct RunOptions {
     /// Where the three binaries are; default: next to `quadctl`.
     pub bin_dir: Option<PathBuf>,
     pub ipc_base: PathBuf,
+    /// Where `run.mcap` goes; default: `out_dir`.
+    pub record_dir: Option<PathBuf>,
 }
 
 impl RunOptions {
@@ -47,6 +50,7 @@ impl RunOptions {
             progress: false,
             bin_dir: None,
             ipc_base: setup::default_ipc_base(),
+            record_dir: None,
         }
     }
 
@@ -69,6 +73,11 @@ impl RunOptions {
                 "--ipc-base = {}: must be an absolute path",
                 self.ipc_base.display()
             );
+        }
+        if let Some(r) = &self.record_dir {
+            if !r.is_dir() {
+                bail!("--record-dir = {}: not an existing directory", r.display());
+            }
         }
         self.scenario.validate()?;
         // The CPUs against this machine's, now that processes will run on it.

@@ -297,6 +297,7 @@ fn supervise(
         env.names(),
         env.run_id(),
         out,
+        opts.record_dir.as_deref().unwrap_or(out),
         sc.vehicle,
         sc.disturbance_schedule(),
         sc.plant.step_s,

@@ -185,11 +185,25 @@ impl Checkpoints {
     }
 }
 
+/// The run's record: `run.mcap` in the run directory, else where `record.json` says it went
+/// (`--record-dir`).
+pub fn record_path(run_dir: &Path) -> PathBuf {
+    let own = run_dir.join(crate::realtime::flight_log::FILE);
+    if own.exists() {
+        return own;
+    }
+    std::fs::read(run_dir.join("record.json"))
+        .ok()
+        .and_then(|b| serde_json::from_slice::<Value>(&b).ok())
+        .and_then(|v| v["path"].as_str().map(PathBuf::from))
+        .unwrap_or(own)
+}
+
 /// Replays `run` (a run directory with `run.mcap` and `controller.json`) with `sets` applied.
 pub fn replay(run_dir: &Path, sets: &[String]) -> Result<(ReplayReport, ReplayOutputs)> {
     let recorded_cfg = run_config(run_dir)?;
     let cfg = overrides::apply(&recorded_cfg, sets)?;
-    let record = RecordedRun::read(&run_dir.join(crate::realtime::flight_log::FILE))?;
+    let record = RecordedRun::read(&record_path(run_dir))?;
     Ok(replay_record(run_dir, &record, cfg, sets))
 }
 
@@ -371,6 +385,7 @@ pub fn replay_record(
     rep.verdict = if rep.first_divergence.is_some() {
         "diverged"
     } else if rep.stopped.is_some()
+        || rep.record_cut.is_some()
         || rep.commands_missing > 0
         || rep.telemetry_missing > 0
         || !rep.record_gaps.is_empty()
@@ -472,7 +487,7 @@ pub fn write_record(path: &Path, outs: &ReplayOutputs) -> Result<BTreeMap<String
 
 /// The path `--out` names, refused if it would overwrite the run's own record.
 pub fn out_path(run_dir: &Path, out: &Path) -> Result<PathBuf> {
-    let own = run_dir.join(crate::realtime::flight_log::FILE);
+    let own = record_path(run_dir);
     if out.canonicalize().ok() == own.canonicalize().ok() && out.exists() {
         bail!(
             "--out {}: that is the run's own record; name another file",
