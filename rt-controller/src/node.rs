@@ -342,7 +342,9 @@ where
                 self.record_used = n;
             }
             None => {
+                // A sequence number skipped: replay sees the hole instead of a silent skip.
                 self.record_overflows += 1;
+                self.record_seq += 1;
                 self.record_used = 0;
             }
         }

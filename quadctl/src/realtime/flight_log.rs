@@ -100,8 +100,8 @@ pub fn spec<M: Message + Serialize + Default>() -> ChannelSpec {
 
 impl FlightLog {
     /// Subscribes every topic but the checkpoints (32 KiB per cycle, the controller's own
-    /// business) and creates `dir/run.mcap`.
-    pub fn create(node: &Node<Transport>, names: &ServiceNames, dir: &Path) -> Result<Self> {
+    /// business) and creates the record at `path`.
+    pub fn create(node: &Node<Transport>, names: &ServiceNames, path: &Path) -> Result<Self> {
         let mut specs = Vec::new();
         let mut topics: Vec<Box<dyn TopicDrain>> = Vec::new();
         fn add<M: Message + Pod + Serialize + Default>(
@@ -180,7 +180,7 @@ impl FlightLog {
         add::<HealthStats>(node, names, &mut specs, &mut topics, &[])?;
         add::<RunControl>(node, names, &mut specs, &mut topics, &[])?;
         add::<CycleRecord>(node, names, &mut specs, &mut topics, &[])?;
-        let record = FlightRecord::create(&dir.join(FILE), &specs)?;
+        let record = FlightRecord::create(path, &specs)?;
         Ok(Self {
             record,
             topics,

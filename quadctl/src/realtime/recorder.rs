@@ -119,7 +119,7 @@ impl Recorder {
         names: &ServiceNames,
         run_id: u64,
         out_dir: &Path,
-        record_dir: &Path,
+        record_file: &Path,
         params: VehicleParams,
         schedule: DisturbanceSchedule,
         step_s: f64,
@@ -143,7 +143,7 @@ impl Recorder {
         h.extend(STATE.iter().map(|s| s.to_string()));
         writeln!(truth_csv, "{}", h.join(","))?;
         // Without a record the run still flies (and says why in its events).
-        let (flight_log, log_error) = match FlightLog::create(node, names, record_dir) {
+        let (flight_log, log_error) = match FlightLog::create(node, names, record_file) {
             Ok(f) => (Some(f), None),
             Err(e) => (None, Some(format!("no flight record: {e:#}"))),
         };

@@ -297,7 +297,7 @@ fn supervise(
         env.names(),
         env.run_id(),
         out,
-        opts.record_dir.as_deref().unwrap_or(out),
+        &record_file(opts, out, env.run_id()),
         sc.vehicle,
         sc.disturbance_schedule(),
         sc.plant.step_s,
@@ -865,4 +865,15 @@ pub fn table(summary: &RunSummary, timing: &Value) -> String {
         );
     }
     s
+}
+
+/// The flight record's file: `run.mcap` in the run directory, or in `--record-dir` named by the
+/// run id (a record disk holds many runs'), absolute so `record.json` names it from anywhere.
+fn record_file(opts: &RunOptions, out: &Path, run_id: u64) -> PathBuf {
+    match &opts.record_dir {
+        None => out.join(super::flight_log::FILE),
+        Some(d) => std::fs::canonicalize(d)
+            .unwrap_or_else(|_| d.clone())
+            .join(format!("run-{run_id:016x}.mcap")),
+    }
 }

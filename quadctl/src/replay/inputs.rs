@@ -16,6 +16,9 @@ use std::path::Path;
 pub struct RecordedCycle {
     /// Part 0 (timing, start, verdict); the samples are in the vectors.
     pub head: CycleRecord,
+    /// Record parts of this instance are missing right before this cycle: the cycles between
+    /// are lost, and replay cannot continue exactly from here.
+    pub hole_before: bool,
     pub imu: Vec<ImuSample>,
     pub gps: Vec<GpsSample>,
     pub baro: Vec<BaroSample>,
@@ -76,6 +79,9 @@ impl RecordedRun {
         })?;
         run.cut = summary.cut;
         run.messages = summary.messages;
+        // By instance, then by part: the recorder may receive a dead instance's last parts after
+        // its successor's first.
+        parts.sort_by_key(|p| (p.instance, p.header.seq));
         run.assemble(&parts);
         if run.cycles.is_empty() {
             anyhow::bail!(
@@ -92,14 +98,20 @@ impl RecordedRun {
     fn assemble(&mut self, parts: &[CycleRecord]) {
         let mut next_seq: HashMap<u32, u64> = HashMap::new();
         let mut current: Option<(RecordedCycle, u8)> = None;
+        // A hole (missing parts, an incomplete cycle) marks the next whole cycle.
+        let mut hole = false;
         let finish = |c: Option<(RecordedCycle, u8)>, run: &mut RecordedRun| {
             if let Some((cycle, got)) = c {
                 if got == cycle.head.parts {
                     run.cycles.push(cycle);
+                    false
                 } else {
                     run.incomplete_cycles
                         .push((cycle.head.instance, cycle.head.cycle_index));
+                    true
                 }
+            } else {
+                false
             }
         };
         for p in parts {
@@ -109,25 +121,28 @@ impl RecordedRun {
                     "instance {}: cycle record parts {}..{} missing (before cycle {})",
                     p.instance, expected, p.header.seq, p.cycle_index
                 ));
+                hole = true;
             }
-            next_seq.insert(p.instance, p.header.seq + 1);
+            next_seq.insert(p.instance, p.header.seq.saturating_add(1));
             let continues = current.as_ref().is_some_and(|(c, got)| {
                 c.head.instance == p.instance
                     && c.head.cycle_index == p.cycle_index
                     && p.part == *got
             });
             if !continues {
-                finish(current.take(), self);
+                hole |= finish(current.take(), self);
                 if p.part != 0 {
                     let this = (p.instance, p.cycle_index);
                     if self.incomplete_cycles.last() != Some(&this) {
                         self.incomplete_cycles.push(this);
                     }
+                    hole = true;
                     continue;
                 }
                 current = Some((
                     RecordedCycle {
                         head: *p,
+                        hole_before: std::mem::take(&mut hole),
                         imu: Vec::new(),
                         gps: Vec::new(),
                         baro: Vec::new(),
@@ -196,6 +211,7 @@ mod tests {
         let mut run = RecordedRun::default();
         run.assemble(&parts);
         assert_eq!(run.cycles.len(), 3);
+        assert!(run.cycles.iter().all(|c| !c.hole_before));
         assert_eq!(run.cycles[1].imu.len(), 9);
         assert!(run.gaps.is_empty() && run.incomplete_cycles.is_empty());
 
@@ -207,6 +223,7 @@ mod tests {
         assert_eq!(run.cycles.len(), 2);
         assert_eq!(run.incomplete_cycles, vec![(0, 1)]);
         assert_eq!(run.gaps.len(), 1, "{:?}", run.gaps);
+        assert!(!run.cycles[0].hole_before && run.cycles[1].hole_before);
 
         // A restarted instance counts its own parts from 0.
         let parts = numbered(vec![cycle(0, 0, 1), cycle(1, 40, 2)]);

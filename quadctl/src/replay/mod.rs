@@ -58,6 +58,8 @@ pub struct ReplayReport {
     pub telemetry_compared: u64,
     /// Cycles whose command (or telemetry) is not in the record.
     pub commands_missing: u64,
+    /// Recorded commands no replayed cycle produced (their cycle records are lost).
+    pub commands_not_replayed: u64,
     pub telemetry_missing: u64,
     pub cycles_diverged: u64,
     /// Largest |recorded − replayed| rotor force over the run (N).
@@ -155,26 +157,18 @@ impl Checkpoints {
     }
 
     fn save(&mut self, task: &mut ControllerTask, c: &RecordedCycle) {
-        let mut ckpt = if self.ring.len() < Self::KEEP {
-            Box::new(ControllerCheckpoint::EMPTY)
-        } else {
-            std::mem::replace(
-                &mut self.ring[self.next].1,
-                Box::new(ControllerCheckpoint::EMPTY),
-            )
-        };
-        if task
-            .checkpoint(&mut ckpt, c.head.cycle_index, c.head.scheduled_ns, 0)
-            .is_err()
-        {
-            return;
-        }
         if self.ring.len() < Self::KEEP {
-            self.ring.push((c.head.cycle_index, ckpt));
-        } else {
-            self.ring[self.next] = (c.head.cycle_index, ckpt);
-            self.next = (self.next + 1) % Self::KEEP;
+            self.ring
+                .push((u64::MAX, Box::new(ControllerCheckpoint::EMPTY)));
+            self.next = self.ring.len() - 1;
         }
+        let slot = &mut self.ring[self.next];
+        // A checkpoint that did not fit leaves the slot unnamed (the real process kept none).
+        slot.0 = match task.checkpoint(&mut slot.1, c.head.cycle_index, c.head.scheduled_ns, 0) {
+            Ok(()) => c.head.cycle_index,
+            Err(_) => u64::MAX,
+        };
+        self.next = (self.next + 1) % Self::KEEP;
     }
 
     fn of(&self, cycle: u64) -> Option<&ControllerCheckpoint> {
@@ -204,6 +198,23 @@ pub fn replay(run_dir: &Path, sets: &[String]) -> Result<(ReplayReport, ReplayOu
     let recorded_cfg = run_config(run_dir)?;
     let cfg = overrides::apply(&recorded_cfg, sets)?;
     let record = RecordedRun::read(&record_path(run_dir))?;
+    // The record must be this run's (a --record-dir holds others' too).
+    let run_id = std::fs::read(run_dir.join("run.json"))
+        .ok()
+        .and_then(|b| serde_json::from_slice::<Value>(&b).ok())
+        .and_then(|v| {
+            let s = v["run_id"].as_str()?.trim_start_matches("0x").to_string();
+            u64::from_str_radix(&s, 16).ok()
+        });
+    if let (Some(want), Some(c)) = (run_id, record.cycles.first()) {
+        let got = c.head.header.run_id;
+        if want != got {
+            bail!(
+                "{}: the record is of run {got:#x}, the run directory of run {want:#x}",
+                record_path(run_dir).display()
+            );
+        }
+    }
     Ok(replay_record(run_dir, &record, cfg, sets))
 }
 
@@ -222,6 +233,7 @@ pub fn replay_record(
         commands_compared: 0,
         telemetry_compared: 0,
         commands_missing: 0,
+        commands_not_replayed: 0,
         telemetry_missing: 0,
         cycles_diverged: 0,
         max_force_difference_n: 0.0,
@@ -240,9 +252,18 @@ pub fn replay_record(
     let mut task: Option<ControllerTask> = None;
     let mut ckpts = Checkpoints::new();
     let mut instance: Option<u32> = None;
+    let mut visited = 0u64;
     for c in &record.cycles {
         let h = &c.head;
         let run_id = h.header.run_id;
+        if c.hole_before && task.is_some() && instance == Some(h.instance) {
+            rep.stopped = Some(format!(
+                "instance {}: the record lost cycles before cycle {}; replay cannot continue \
+                 exactly past them",
+                h.instance, h.cycle_index
+            ));
+            break;
+        }
         if instance != Some(h.instance) {
             // A new instance: its first record says how it started.
             if let (Some(i), Some(t)) = (instance, task.as_ref()) {
@@ -348,6 +369,7 @@ pub fn replay_record(
         };
         match record.commands.get(&key) {
             Some(r) => {
+                visited += 1;
                 rep.commands_compared += 1;
                 if let Some(field) = compare(r, &out.command) {
                     note("motor", field);
@@ -382,9 +404,17 @@ pub fn replay_record(
     if let (Some(i), Some(t)) = (instance, task.as_ref()) {
         close_instance(&mut rep, run_dir, i, t);
     }
+    // Commands in the record that no replayed cycle produced: their cycles' records are lost.
+    // A killed instance may publish its last command and die before that cycle's record: one
+    // per restart is expected.
+    rep.commands_not_replayed =
+        record.commands.len() as u64 - visited.min(record.commands.len() as u64);
+    let restarts = rep.instances.len().saturating_sub(1) as u64;
+    // A divergence stands even when a hole stopped replay later: replay stops at the hole.
     rep.verdict = if rep.first_divergence.is_some() {
         "diverged"
     } else if rep.stopped.is_some()
+        || rep.commands_not_replayed > restarts
         || rep.record_cut.is_some()
         || rep.commands_missing > 0
         || rep.telemetry_missing > 0
