@@ -88,14 +88,18 @@ pub fn run_config(run: &Path) -> Result<ControllerTaskConfig> {
     serde_json::from_slice(&bytes).with_context(|| format!("{}", path.display()))
 }
 
+/// A JSON file of the run directory, when it is there and parses.
+fn json_file(path: &Path) -> Option<Value> {
+    serde_json::from_slice(&std::fs::read(path).ok()?).ok()
+}
+
 /// Failsafe entries of each controller instance's own report (`proc/rt-controller.N.report.json`).
 fn reported_entries(run: &Path, instance: u32) -> Option<u64> {
     let p = run
         .join("proc")
         .join(format!("rt-controller.{instance}.report.json"));
-    let v: Value = serde_json::from_slice(&std::fs::read(p).ok()?).ok()?;
-    v.pointer("/extra/task/failsafe_entries")
-        .or_else(|| v.pointer("/task/failsafe_entries"))
+    json_file(&p)?
+        .pointer("/extra/task/failsafe_entries")
         .and_then(Value::as_u64)
 }
 
@@ -186,9 +190,7 @@ pub fn record_path(run_dir: &Path) -> PathBuf {
     if own.exists() {
         return own;
     }
-    std::fs::read(run_dir.join("record.json"))
-        .ok()
-        .and_then(|b| serde_json::from_slice::<Value>(&b).ok())
+    json_file(&run_dir.join("record.json"))
         .and_then(|v| v["path"].as_str().map(PathBuf::from))
         .unwrap_or(own)
 }
@@ -197,21 +199,19 @@ pub fn record_path(run_dir: &Path) -> PathBuf {
 pub fn replay(run_dir: &Path, sets: &[String]) -> Result<(ReplayReport, ReplayOutputs)> {
     let recorded_cfg = run_config(run_dir)?;
     let cfg = overrides::apply(&recorded_cfg, sets)?;
-    let record = RecordedRun::read(&record_path(run_dir))?;
+    let path = record_path(run_dir);
+    let record = RecordedRun::read(&path)?;
     // The record must be this run's (a --record-dir holds others' too).
-    let run_id = std::fs::read(run_dir.join("run.json"))
-        .ok()
-        .and_then(|b| serde_json::from_slice::<Value>(&b).ok())
-        .and_then(|v| {
-            let s = v["run_id"].as_str()?.trim_start_matches("0x").to_string();
-            u64::from_str_radix(&s, 16).ok()
-        });
+    let run_id = json_file(&run_dir.join("run.json")).and_then(|v| {
+        let s = v["run_id"].as_str()?.trim_start_matches("0x").to_string();
+        u64::from_str_radix(&s, 16).ok()
+    });
     if let (Some(want), Some(c)) = (run_id, record.cycles.first()) {
         let got = c.head.header.run_id;
         if want != got {
             bail!(
                 "{}: the record is of run {got:#x}, the run directory of run {want:#x}",
-                record_path(run_dir).display()
+                path.display()
             );
         }
     }
