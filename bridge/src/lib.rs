@@ -12,10 +12,15 @@
 //! - [`latest`]: newest-sample-wins slots between the network side and the local publisher.
 //! - [`endpoint`]: `--listen` / `--connect` values checked before a session opens.
 //! - [`role`]: which side of a split run sends which topic.
+//! - [`session`]: how the two sides agree on one run (the plant side hosts, the controller
+//!   side joins), and the clock exchanges' wire form.
+//! - [`restamp`]: a relayed message's instants moved onto the receiving host's clock.
 
 pub mod clock_sync;
 pub mod endpoint;
 pub mod frame;
 pub mod key;
 pub mod latest;
+pub mod restamp;
 pub mod role;
+pub mod session;

@@ -3,17 +3,25 @@
 //! side come in, are checked (layout, run id, topic, length, the message's own validation),
 //! and are published on this host's iceoryx2 services.
 //!
-//! **Same clock only, for now.** The messages keep the sending host's CLOCK_MONOTONIC stamps,
-//! which the receiving processes judge on their own clock (freshness, staleness, the
-//! data-triggered wake-up). That holds between two sides of one host (the tests) and not
-//! between two machines until the clock offset (`bridge::clock_sync`) maps the stamps (issue
-//! 15, step 4).
+//! **Clocks.** Each side answers clock pings and pings the other (`clock`), and every relayed
+//! message's instants are mapped onto this host's CLOCK_MONOTONIC with the measured offset
+//! before it is published (`bridge::restamp`), so the receiving processes judge freshness,
+//! staleness and the data-triggered wake-up on their own clock. Until a first offset is known
+//! incoming frames are dropped and counted (`unsynced`). `--same-clock` (both sides on one
+//! host, one clock) relays the stamps as they are.
+//!
+//! **One run.** With `--host-session FILE` (plant side) the bridge answers the vehicle's
+//! session query with the offer its supervisor wrote; with `--join` (controller side) it asks
+//! for it, learns the run id, the scenario and t0, and maps t0 onto this clock (`join`). Both
+//! write `proc/session.joined.json` for their supervisor.
 //!
 //! Never on an RT loop's path: iceoryx2 on the local side (the RT processes only ever see
 //! their own services), Zenoh on its own threads, a newest-sample-wins slot per incoming
 //! topic between them. It stops on SIGINT/SIGTERM and writes its counts to
 //! `<run-dir>/proc/bridge.<instance>.report.json`.
 
+mod clock;
+mod join;
 mod ports;
 
 use anyhow::{Context, Result};
@@ -55,6 +63,22 @@ struct Args {
     /// How often the local topics are polled (µs).
     #[arg(long, default_value_t = 100)]
     poll_us: u64,
+    /// Both sides read the same clock (one host): relay stamps unmapped.
+    #[arg(long)]
+    same_clock: bool,
+    /// Plant side: host this session offer (JSON written by the supervisor).
+    #[arg(long, conflicts_with = "join")]
+    host_session: Option<std::path::PathBuf>,
+    /// Controller side: learn the run (id, scenario, t0) from the plant side; --run-id is
+    /// then only provisional.
+    #[arg(long)]
+    join: bool,
+    /// How long --join waits for a plant side (s).
+    #[arg(long, default_value_t = 120.0)]
+    join_timeout_s: f64,
+    /// How far ahead of the first join t0 is fixed (ms): the joining side's set-up.
+    #[arg(long, default_value_t = 3000)]
+    start_margin_ms: u64,
 }
 
 fn config(listen: &[Endpoint], connect: &[Endpoint]) -> Result<zenoh::Config> {
@@ -98,6 +122,13 @@ struct Report {
     received: BTreeMap<&'static str, TopicCounts>,
     /// Frames whose key names another vehicle or no topic of ours.
     foreign_keys: u64,
+    /// Stamps relayed unmapped (`--same-clock`).
+    same_clock: bool,
+    /// The offset to the other side's clock (peer − this host), its bound and drift, and
+    /// how the pings went.
+    clock: clock::ClockState,
+    /// The session as joined (t0 on this host's clock).
+    session: Option<bridge::session::Joined>,
 }
 
 fn run(a: Args) -> Result<()> {
@@ -127,18 +158,87 @@ fn run(a: Args) -> Result<()> {
         );
     }
     let stop = StopFlag::install().context("signal handlers")?;
-    let env = a
-        .child
-        .run_env()
-        .context("the run's iceoryx2 environment")?;
-    let run_id = env.run_id();
+    if a.join && role != Role::Controller {
+        anyhow::bail!(
+            "--join: only the controller side joins (the plant side hosts with --host-session)"
+        );
+    }
+    if a.host_session.is_some() && role != Role::Plant {
+        anyhow::bail!("--host-session: only the plant side hosts a session (the controller side joins with --join)");
+    }
+    if !(a.join_timeout_s.is_finite() && a.join_timeout_s > 0.0 && a.join_timeout_s <= 86_400.0) {
+        anyhow::bail!(
+            "--join-timeout-s = {}: out of range (allowed: 0 < s <= 86400)",
+            a.join_timeout_s
+        );
+    }
     let session = zenoh::open(config(&listen, &connect)?)
         .wait()
         .map_err(|e| anyhow::anyhow!("opening the zenoh session: {e}"))?;
+    let clock_state = clock::SharedClock::default();
+    let mut joined = None;
+    let mut _host = None;
+    let run_id = if let Some(path) = &a.host_session {
+        let bytes =
+            std::fs::read(path).with_context(|| format!("--host-session {}", path.display()))?;
+        let offer: bridge::session::SessionOffer = serde_json::from_slice(&bytes)
+            .with_context(|| format!("--host-session {}: not a session offer", path.display()))?;
+        if offer.run_id != a.child.run_id || offer.vehicle != vehicle.as_str() {
+            anyhow::bail!(
+                "--host-session {}: offers run 0x{:016x} of vehicle {}, this bridge is run 0x{:016x} of vehicle {vehicle}",
+                path.display(),
+                offer.run_id,
+                offer.vehicle,
+                a.child.run_id
+            );
+        }
+        let q = join::host(
+            &session,
+            &vehicle,
+            offer,
+            Duration::from_millis(a.start_margin_ms),
+            &a.child.run_dir,
+        )?;
+        _host = Some(q);
+        a.child.run_id
+    } else if a.join {
+        let j = join::join(
+            &session,
+            &vehicle,
+            Duration::from_secs_f64(a.join_timeout_s),
+            &a.child.run_dir,
+            &stop,
+            &clock_state,
+        )?;
+        let id = j.offer.run_id;
+        joined = Some(j);
+        id
+    } else {
+        a.child.run_id
+    };
+    let env = msgs::RunEnv::new(run_id, &a.child.prefix, &a.child.ipc_root)
+        .context("the run's iceoryx2 environment")?;
+    let _clock_queryable = clock::serve(&session, &vehicle, role, run_id)?;
+    let pinger = {
+        let (session, key, state, stop) = (
+            session.clone(),
+            clock::peer_key(&vehicle, role),
+            clock_state.clone(),
+            stop.clone(),
+        );
+        std::thread::Builder::new()
+            .name("bridge-clock".into())
+            .spawn(move || clock::ping_loop(session, key, run_id, clock::new_sync(), state, stop))
+            .context("the clock thread")?
+    };
 
     // Incoming: the other side's topics, checked, into newest-sample-wins slots; the
     // publisher thread puts them on this host's services.
-    let incoming = Arc::new(Incoming::new(role.receives()));
+    let incoming = Arc::new(Incoming::new(
+        role.receives(),
+        clock_state.clone(),
+        a.same_clock,
+    ));
     let (ready_tx, ready_rx) = std::sync::mpsc::sync_channel(1);
     let publisher_thread = {
         let incoming = incoming.clone();
@@ -213,6 +313,10 @@ fn run(a: Args) -> Result<()> {
         Err(_) => anyhow::bail!("the incoming thread panicked"),
     };
     drop(sub);
+    let _ = pinger.join();
+    if joined.is_none() {
+        joined = read_joined(&a.child.run_dir);
+    }
     let report = Report {
         role: role.name(),
         vehicle: vehicle.to_string(),
@@ -223,6 +327,9 @@ fn run(a: Args) -> Result<()> {
         sent: outgoing.counts(),
         received: in_counts,
         foreign_keys: *foreign.lock().unwrap_or_else(|e| e.into_inner()),
+        same_clock: a.same_clock,
+        clock: clock::lock(&clock_state).clone(),
+        session: joined,
     };
     let _ = session.close().wait();
     let path = a
@@ -234,4 +341,10 @@ fn run(a: Args) -> Result<()> {
     std::fs::write(&path, serde_json::to_vec_pretty(&report)?)
         .with_context(|| format!("{}", path.display()))?;
     Ok(())
+}
+
+/// The session file the hosting side wrote (if a join came).
+fn read_joined(run_dir: &std::path::Path) -> Option<bridge::session::Joined> {
+    let p = run_dir.join("proc").join(bridge::session::JOINED_FILE);
+    serde_json::from_slice(&std::fs::read(p).ok()?).ok()
 }

@@ -2,9 +2,11 @@
 //! the topics it receives, and the newest-sample-wins slots between Zenoh's threads and the
 //! local publisher.
 
+use crate::clock::{self, SharedClock};
 use anyhow::{Context, Result};
 use bridge::frame::{self, FrameError, Refusals};
 use bridge::latest::Latest;
+use bridge::restamp::{peer_to_local, Restamp};
 use msgs::iceoryx2::node::Node;
 use msgs::iceoryx2::port::notifier::Notifier;
 use msgs::iceoryx2::port::publisher::Publisher;
@@ -36,8 +38,10 @@ pub struct TopicCounts {
     pub refused: Refusals,
     /// Sends that failed (iceoryx2 or Zenoh).
     pub send_errors: u64,
-    /// The newest frame's one-way age on arrival when both sides share a clock, else the raw
-    /// stamp difference (ns); the clock offset corrects it across hosts (next step).
+    /// Incoming frames dropped because no clock offset was known yet to map their stamps.
+    pub unsynced: u64,
+    /// The newest frame's one-way age on arrival (ns): relay stamp to arrival, the relay
+    /// stamp mapped onto this host's clock with the offset (raw when none is known yet).
     pub last_transit_ns: i64,
     #[serde(skip)]
     last_seq: Option<u64>,
@@ -60,10 +64,13 @@ pub struct Incoming {
     counts: Mutex<HashMap<Topic, TopicCounts>>,
     wake: SyncSender<()>,
     woken: Mutex<Option<Receiver<()>>>,
+    clock: SharedClock,
+    /// Both sides read one clock (one host): stamps cross unmapped.
+    same_clock: bool,
 }
 
 impl Incoming {
-    pub fn new(topics: impl Iterator<Item = Topic>) -> Self {
+    pub fn new(topics: impl Iterator<Item = Topic>, clock: SharedClock, same_clock: bool) -> Self {
         let topics: Vec<Topic> = topics.collect();
         let (wake, woken) = sync_channel(1);
         Self {
@@ -77,6 +84,8 @@ impl Incoming {
             topics,
             wake,
             woken: Mutex::new(Some(woken)),
+            clock,
+            same_clock,
         }
     }
 
@@ -104,6 +113,13 @@ impl Incoming {
                 })
             }
         });
+        let offset = if self.same_clock {
+            0.0
+        } else {
+            clock::lock(&self.clock)
+                .estimate
+                .map_or(0.0, |e| e.offset_at(rt_runtime::now_ns()))
+        };
         let mut counts = self.counts();
         let c = counts.entry(topic).or_default();
         match checked {
@@ -114,7 +130,8 @@ impl Incoming {
                     c.gaps += h.relay_seq.saturating_sub(prev + 1);
                 }
                 c.last_seq = Some(h.relay_seq);
-                c.last_transit_ns = rt_runtime::now_ns() as i64 - h.relay_ns as i64;
+                c.last_transit_ns =
+                    (rt_runtime::now_ns() as f64 - (h.relay_ns as f64 - offset)).round() as i64;
                 self.slots[i].put(bytes.to_vec());
                 // Full: the publisher is already due to wake.
                 let _ = self.wake.try_send(());
@@ -126,8 +143,15 @@ impl Incoming {
 
 /// One local publisher of an incoming topic.
 trait LocalPublish {
-    /// Publishes the frame's message; true when its readers are to be woken.
-    fn publish(&mut self, frame: &[u8], run_id: u64, c: &mut TopicCounts) -> bool;
+    /// Publishes the frame's message, its stamps moved by `map` when given; true when its
+    /// readers are to be woken.
+    fn publish(
+        &mut self,
+        frame: &[u8],
+        run_id: u64,
+        map: Option<&dyn Fn(u64) -> u64>,
+        c: &mut TopicCounts,
+    ) -> bool;
     /// Wakes the topic's data-triggered readers (after the whole pass was published).
     fn notify(&self);
 }
@@ -137,10 +161,19 @@ struct Pub<M: Message> {
     notify: Option<Notifier<Transport>>,
 }
 
-impl<M: Message + bytemuck::Pod> LocalPublish for Pub<M> {
-    fn publish(&mut self, bytes: &[u8], run_id: u64, c: &mut TopicCounts) -> bool {
+impl<M: Message + bytemuck::Pod + Restamp> LocalPublish for Pub<M> {
+    fn publish(
+        &mut self,
+        bytes: &[u8],
+        run_id: u64,
+        map: Option<&dyn Fn(u64) -> u64>,
+        c: &mut TopicCounts,
+    ) -> bool {
         match frame::decode::<M>(bytes, run_id) {
-            Ok((_, m)) => {
+            Ok((_, mut m)) => {
+                if let Some(map) = map {
+                    m.restamp(map);
+                }
                 if self.port.send_copy(m).is_ok() {
                     c.published += 1;
                     return self.notify.is_some();
@@ -159,7 +192,7 @@ impl<M: Message + bytemuck::Pod> LocalPublish for Pub<M> {
     }
 }
 
-fn local_pub<M: Message + bytemuck::Pod>(
+fn local_pub<M: Message + bytemuck::Pod + Restamp>(
     node: &Node<Transport>,
     names: &ServiceNames,
 ) -> Result<Box<dyn LocalPublish>> {
@@ -229,16 +262,36 @@ pub fn publish_incoming(
         // Everything pending is published before any reader is woken: the sensors publish a
         // GPS fix before the IMU sample of the same instant, and a data-triggered controller
         // woken by the IMU must find the fix there, as on one host.
+        // One offset for the pass; none known yet across hosts: the frames cannot be judged
+        // on this clock and are dropped (counted).
+        let offset = if incoming.same_clock {
+            Some(None)
+        } else {
+            clock::lock(&incoming.clock)
+                .estimate
+                .map(|e| Some(e.offset_at(rt_runtime::now_ns())))
+        };
+        let map = offset.flatten().map(peer_to_local);
         for (i, port) in ports.iter_mut().enumerate() {
             let mut c = TopicCounts::default();
             while let Some(bytes) = incoming.slots[i].take() {
-                wake[i] |= port.publish(&bytes, run_id, &mut c);
+                if offset.is_none() {
+                    c.unsynced += 1;
+                    continue;
+                }
+                wake[i] |= port.publish(
+                    &bytes,
+                    run_id,
+                    map.as_ref().map(|m| m as &dyn Fn(u64) -> u64),
+                    &mut c,
+                );
             }
             // Merged after publishing: a Zenoh callback never waits on a local publish.
             let mut counts = incoming.counts();
             let t = counts.entry(incoming.topics[i]).or_default();
             t.published += c.published;
             t.send_errors += c.send_errors;
+            t.unsynced += c.unsynced;
             t.refused.add(&c.refused);
         }
         for (i, port) in ports.iter().enumerate() {

@@ -49,7 +49,9 @@ impl Host {
             .arg(&self.run_dir)
             .arg("--scenario")
             .arg(self.run_dir.join("none.toml"))
-            .args(["--role", role, "--vehicle", "v0"]);
+            .args(["--role", role, "--vehicle", "v0"])
+            // One host, one clock: the fake stamps below cross as they are.
+            .arg("--same-clock");
         for (flag, ep) in endpoints {
             c.args([*flag, ep.as_str()]);
         }
@@ -204,6 +206,29 @@ fn topics_cross_between_two_hosts_and_another_run_is_refused() {
     assert!(
         ra["received"]["motor"]["published"].as_u64().unwrap_or(0) >= motors,
         "{ra:#}"
+    );
+    // One clock: the measured offset is zero within its own bound (half the round trip).
+    for r in [&ra, &rb] {
+        let e = &r["clock"]["estimate"];
+        let (off, unc) = (
+            e["offset_ns"].as_f64().expect("an offset estimate"),
+            e["uncertainty_ns"].as_f64().expect("its bound"),
+        );
+        assert!(
+            off.abs() <= unc,
+            "offset {off} ns beyond its bound {unc} ns: {r:#}"
+        );
+    }
+    assert!(
+        rb["clock"]["other_run_pongs"].as_u64().unwrap_or(0) > 0,
+        "the other run's bridge answers pings on the same key, and is told apart: {rb:#}"
+    );
+    eprintln!(
+        "clock: offset {} ns ± {} ns (plant side), {} ns ± {} ns (controller side)",
+        ra["clock"]["estimate"]["offset_ns"],
+        ra["clock"]["estimate"]["uncertainty_ns"],
+        rb["clock"]["estimate"]["offset_ns"],
+        rb["clock"]["estimate"]["uncertainty_ns"]
     );
     eprintln!(
         "imu: {} sent, {} published, {} overwritten, {} gaps; other run refused: {}",

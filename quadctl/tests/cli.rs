@@ -457,3 +457,77 @@ fn compare_runs_refuses_missing_runs_and_bad_settling() {
         stderr(&o)
     );
 }
+
+/// A split run's flags are checked before anything starts: the value, the flag, what is
+/// allowed; the controller side does not choose what the plant side hosts.
+#[test]
+fn bad_split_run_flags_are_refused_before_anything_starts() {
+    let d = tempfile::tempdir().expect("tempdir");
+    let out = d.path().join("out");
+    let out = out.to_str().expect("utf8");
+    for (args, needles) in [
+        (
+            vec!["--role", "plant"],
+            vec!["--role plant", "--listen or --connect"],
+        ),
+        (
+            vec!["--role", "plant", "--listen", "tcp/0.0.0.0"],
+            vec!["--listen", "tcp/0.0.0.0"],
+        ),
+        (
+            vec!["--role", "controller", "--connect", "udp/127.0.0.1:99999"],
+            vec!["--connect", "99999"],
+        ),
+        (
+            vec![
+                "--role",
+                "controller",
+                "--connect",
+                "tcp/127.0.0.1:7447",
+                "--duration",
+                "5",
+            ],
+            vec!["--duration", "plant side"],
+        ),
+        (
+            vec![
+                "--role",
+                "plant",
+                "--listen",
+                "tcp/127.0.0.1:7447",
+                "--vehicle",
+                "a/b",
+            ],
+            vec!["--vehicle", "a/b"],
+        ),
+        (
+            vec![
+                "--role",
+                "plant",
+                "--listen",
+                "tcp/127.0.0.1:7447",
+                "--join-timeout",
+                "0",
+            ],
+            vec!["--join-timeout", "allowed"],
+        ),
+    ] {
+        let mut a = vec!["run", "--out", out];
+        a.extend(args.iter().copied());
+        let o = quadctl(&a);
+        let err = stderr(&o);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
+        assert!(!err.contains("panicked"), "{err}");
+        for n in needles {
+            assert!(err.contains(n), "{args:?}: missing {n:?} in: {err}");
+        }
+        assert!(
+            !Path::new(out).join("proc").exists(),
+            "{args:?}: nothing started"
+        );
+    }
+    // The endpoint flags mean nothing without a role.
+    let o = quadctl(&["run", "--out", out, "--listen", "tcp/127.0.0.1:7447"]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(stderr(&o).contains("--role"), "{}", stderr(&o));
+}

@@ -2,7 +2,7 @@
 //! processes over iceoryx2, supervises them, records the telemetry and writes summary.json
 //! (as `quadctl sim`), timing.json and timeseries.csv.
 
-use anyhow::Result;
+use anyhow::{bail, Result};
 use clap::Args;
 use quadctl::realtime::{self, RunOptions};
 use std::path::PathBuf;
@@ -23,9 +23,9 @@ pub struct RunArgs {
     /// Sensor profile; default: the scenario's.
     #[arg(long, value_enum)]
     pub sensors: Option<sensors::SensorProfile>,
-    /// Control law.
-    #[arg(long, value_enum, default_value_t = super::ControllerArg::Adrc)]
-    pub controller: super::ControllerArg,
+    /// Control law; default adrc.
+    #[arg(long, value_enum)]
+    pub controller: Option<super::ControllerArg>,
     /// Override the scenario's seed.
     #[arg(long)]
     pub seed: Option<u64>,
@@ -41,9 +41,49 @@ pub struct RunArgs {
     /// /tmp/quadctl-<uid>.
     #[arg(long)]
     pub ipc_base: Option<PathBuf>,
+    /// Run one side of a run split across two hosts over Zenoh (docs/hil.md): `plant`
+    /// (plant-sim + sensors; it hosts the run: scenario, controller, seed) or `controller`
+    /// (rt-controller; it joins the plant side's run). Default: every process on this host.
+    #[arg(long, value_enum)]
+    pub role: Option<RoleArg>,
+    /// Zenoh endpoint to listen on (repeatable), e.g. tcp/0.0.0.0:7447.
+    #[arg(long, requires = "role")]
+    pub listen: Vec<String>,
+    /// Zenoh endpoint of the other side (repeatable), e.g. tcp/192.168.1.20:7447.
+    #[arg(long, requires = "role")]
+    pub connect: Vec<String>,
+    /// The vehicle's id on the network: quad/<vehicle>/<topic>.
+    #[arg(long, default_value = "v0", requires = "role")]
+    pub vehicle: String,
+    /// How long one side waits for the other before the run starts (s).
+    #[arg(long, default_value_t = 120.0, requires = "role")]
+    pub join_timeout: f64,
+    /// Both sides run on this host (one clock): stamps cross unmapped.
+    #[arg(long, requires = "role")]
+    pub same_clock: bool,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum RoleArg {
+    Plant,
+    Controller,
 }
 
 pub fn run(a: RunArgs) -> Result<()> {
+    if a.role == Some(RoleArg::Controller) {
+        // The plant side hosts the run: what it flies is decided there.
+        for (flag, given) in [
+            ("--scenario", a.scenario.is_some()),
+            ("--duration", a.duration.is_some()),
+            ("--sensors", a.sensors.is_some()),
+            ("--controller", a.controller.is_some()),
+            ("--seed", a.seed.is_some()),
+        ] {
+            if given {
+                bail!("{flag}: set on the plant side (`--role plant`); the controller side runs the plant side's run");
+            }
+        }
+    }
     let mut scenario = super::load_scenario(&a.scenario)?;
     if let Some(p) = a.sensors {
         scenario.sensors.profile = p;
@@ -58,7 +98,18 @@ pub fn run(a: RunArgs) -> Result<()> {
     if let Some(out) = a.out {
         o.out_dir = out;
     }
-    o.controller = a.controller.into();
+    o.controller = a.controller.unwrap_or(super::ControllerArg::Adrc).into();
+    o.split = a.role.map(|r| realtime::Split {
+        role: match r {
+            RoleArg::Plant => bridge::role::Role::Plant,
+            RoleArg::Controller => bridge::role::Role::Controller,
+        },
+        vehicle: a.vehicle.clone(),
+        listen: a.listen.clone(),
+        connect: a.connect.clone(),
+        join_timeout_s: a.join_timeout,
+        same_clock: a.same_clock,
+    });
     a.rt.apply(o.rt_mut())?;
     o.record_dir = a.rt.record_dir.clone();
     o.progress = a.progress;

@@ -38,6 +38,48 @@ pub struct RunOptions {
     pub ipc_base: PathBuf,
     /// Where `run.mcap` goes; default: `out_dir`.
     pub record_dir: Option<PathBuf>,
+    /// One side of a run split across hosts (None: every process on this host).
+    pub split: Option<Split>,
+}
+
+/// Which side of a split run this host is, and how it reaches the other (issue 15).
+#[derive(Debug, Clone)]
+pub struct Split {
+    pub role: bridge::role::Role,
+    pub vehicle: String,
+    pub listen: Vec<String>,
+    pub connect: Vec<String>,
+    /// How long the sides wait for each other before the run starts (s).
+    pub join_timeout_s: f64,
+    /// Both sides on one host: stamps cross unmapped.
+    pub same_clock: bool,
+}
+
+impl Split {
+    /// The values checked as the bridge will read them: an error names the flag, the value
+    /// and what is allowed.
+    pub fn validate(&self) -> Result<()> {
+        bridge::key::VehicleId::new(&self.vehicle)
+            .map_err(|e| anyhow::anyhow!("--vehicle = {:?}: {e}", self.vehicle))?;
+        for v in &self.listen {
+            bridge::endpoint::Endpoint::parse("--listen", v)?;
+        }
+        for v in &self.connect {
+            bridge::endpoint::Endpoint::parse("--connect", v)?;
+        }
+        if self.listen.is_empty() && self.connect.is_empty() {
+            bail!(
+                "--role {}: give --listen or --connect (allowed: {})",
+                self.role.name(),
+                bridge::endpoint::ALLOWED
+            );
+        }
+        let t = self.join_timeout_s;
+        if !(t.is_finite() && t > 0.0 && t <= 86_400.0) {
+            bail!("--join-timeout = {t}: out of range (allowed: 0 < s <= 86400)");
+        }
+        Ok(())
+    }
 }
 
 impl RunOptions {
@@ -51,6 +93,7 @@ impl RunOptions {
             bin_dir: None,
             ipc_base: setup::default_ipc_base(),
             record_dir: None,
+            split: None,
         }
     }
 
@@ -78,6 +121,9 @@ impl RunOptions {
             if !r.is_dir() {
                 bail!("--record-dir = {}: not an existing directory", r.display());
             }
+        }
+        if let Some(sp) = &self.split {
+            sp.validate()?;
         }
         self.scenario.validate()?;
         // The CPUs against this machine's, now that processes will run on it.

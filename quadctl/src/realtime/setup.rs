@@ -127,6 +127,17 @@ pub fn create_root(base: &Path, owner: &Owner) -> Result<PathBuf> {
     Ok(root)
 }
 
+/// Rewrites the owner of an existing root (a joining side learns its run id after the root
+/// exists).
+pub fn rewrite_owner(root: &Path, owner: &Owner) -> Result<()> {
+    let tmp = root.join(format!("{OWNER_FILE}.tmp"));
+    std::fs::write(&tmp, serde_json::to_vec(owner)?)
+        .with_context(|| format!("cannot write {}", tmp.display()))?;
+    std::fs::rename(&tmp, root.join(OWNER_FILE))
+        .with_context(|| format!("cannot write {}", root.join(OWNER_FILE).display()))?;
+    Ok(())
+}
+
 /// Removes the files of every run under `base` whose supervisor is dead (kill -9 of
 /// everything): dead iceoryx2 nodes first, then the shm files of its prefix and its root.
 /// Returns the prefixes cleaned.

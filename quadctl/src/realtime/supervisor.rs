@@ -31,6 +31,12 @@ const END_MARGIN_S: f64 = 0.15;
 /// SCHED_FIFO priority of a real-time child's set-up: above every ordinary process, below
 /// every real-time loop (the others keep running while one restarts).
 const SETUP_PRIORITY: i32 = 1;
+/// The bridge process of a split run.
+const BRIDGE: &str = "quad-bridge";
+/// How far past the join timeout the supervisor waits for its bridge's word.
+const JOIN_GRACE_S: f64 = 10.0;
+/// The least time between the first join and t0 a joining side needs to start its processes.
+const JOIN_MIN_LEAD_NS: u64 = 300_000_000;
 /// How long children get to stop after SIGTERM before SIGKILL.
 const STOP_GRACE_NS: u64 = 3_000_000_000;
 
@@ -154,7 +160,11 @@ fn find_bins(opts: &RunOptions) -> Result<PathBuf> {
             .map(Path::to_path_buf)
             .ok_or_else(|| anyhow!("quadctl executable has no directory"))?,
     };
-    for b in ["plant-sim", "sensors", "rt-controller"] {
+    let split = opts.split.is_some().then_some(BRIDGE);
+    for b in ["plant-sim", "sensors", "rt-controller"]
+        .into_iter()
+        .chain(split)
+    {
         if !dir.join(b).is_file() {
             bail!(
                 "cannot find the `{b}` binary in {} (build every package: `cargo build --release --workspace`, or point --bin-dir / QUADCTL_BIN_DIR at them)",
@@ -249,7 +259,19 @@ fn run_inner(opts: &RunOptions, hook: Option<&mut dyn SuperviseHook>) -> Result<
         },
     )?;
     let env = RunEnv::new(run_id, &prefix, &root)?;
-    let result = supervise(opts, &bins, &env, &out, &started, &signal, hook);
+    let ctx = Ctx {
+        bins: &bins,
+        out: &out,
+        started: &started,
+        signal: &signal,
+    };
+    let (result, env) = match &opts.split {
+        None => (supervise(opts, &env, &ctx, hook, None), env),
+        Some(sp) => match start_split(opts, sp, env.clone(), &ctx) {
+            Ok((eff, env, split)) => (supervise(&eff, &env, &ctx, hook, Some(split)), env),
+            Err(e) => (Err(e), env),
+        },
+    };
     // Whatever happened: every file of the run goes.
     if let Ok(cfg) = env.config(Role::Supervisor) {
         cleanup_dead_nodes(&cfg);
@@ -258,20 +280,203 @@ fn run_inner(opts: &RunOptions, hook: Option<&mut dyn SuperviseHook>) -> Result<
     result
 }
 
-fn supervise(
-    opts: &RunOptions,
-    bins: &Path,
-    env: &RunEnv,
-    out: &Path,
-    started: &Instant,
-    signal: &Arc<AtomicUsize>,
-    hook: Option<&mut dyn SuperviseHook>,
-) -> Result<RunOutcome> {
-    // The effective configuration: every process reads its sections from this file.
-    let mut effective = opts.scenario.clone();
+/// The bridge of a split run, already running, and the agreed t0 on this host's clock.
+struct SplitStart {
+    bridge: ChildProc,
+    start_ns: u64,
+}
+
+/// The scenario this side runs with: the plant side's own; the controller side's is the plant
+/// side's, offered over the link, with this host's `[realtime]` section.
+fn effective_scenario(sc: &scenario::Scenario) -> scenario::Scenario {
+    let mut effective = sc.clone();
     effective.realtime = effective
         .realtime
         .resolved(rt_runtime::config::online_cpus());
+    effective
+}
+
+/// A split run's start: the bridge up, the two sides agreed on one run (the plant side hosts
+/// the offer, the controller side joins), t0 known on this clock. Returns the options and the
+/// environment this side runs with (the controller side's learned run id).
+fn start_split(
+    opts: &RunOptions,
+    sp: &super::Split,
+    env: RunEnv,
+    ctx: &Ctx,
+) -> Result<(RunOptions, RunEnv, SplitStart)> {
+    let (out, started) = (ctx.out, ctx.started);
+    use bridge::role::Role as Side;
+    use bridge::session::{Joined, SessionOffer, JOINED_FILE, OFFER_FILE};
+    let proc_dir = out.join("proc");
+    let mut args = child_common(&env, out, 1, &out.join("scenario.toml"));
+    args.extend(["--role".into(), sp.role.name().into()]);
+    args.extend(["--vehicle".into(), sp.vehicle.clone().into()]);
+    for l in &sp.listen {
+        args.extend(["--listen".into(), l.into()]);
+    }
+    for c in &sp.connect {
+        args.extend(["--connect".into(), c.into()]);
+    }
+    args.extend([
+        "--join-timeout-s".into(),
+        format!("{}", sp.join_timeout_s).into(),
+    ]);
+    if sp.same_clock {
+        args.push("--same-clock".into());
+    }
+    match sp.role {
+        Side::Plant => {
+            let sc = effective_scenario(&opts.scenario);
+            let task = setup::controller_task_config(&sc, opts.controller);
+            let offer = SessionOffer {
+                run_id: env.run_id(),
+                vehicle: sp.vehicle.clone(),
+                scenario_toml: toml::to_string(&sc).context("serializing the scenario")?,
+                controller_json: serde_json::to_string(&task)?,
+                controller_kind: opts.controller.name().to_string(),
+                start_ns: 0,
+            };
+            report::write_atomic(&proc_dir, OFFER_FILE, &serde_json::to_vec_pretty(&offer)?)?;
+            let margin_ms = (sc.realtime.startup_margin_s * 1e3) as u64 + 2_000;
+            args.extend([
+                "--host-session".into(),
+                proc_dir.join(OFFER_FILE).into(),
+                "--start-margin-ms".into(),
+                margin_ms.to_string().into(),
+            ]);
+        }
+        Side::Controller => args.push("--join".into()),
+    }
+    let mut bridge = ChildProc {
+        name: BRIDGE,
+        kind: ProcessKind::Supervisor,
+        bin: ctx.bins.join(BRIDGE),
+        args,
+        log: proc_dir.join(format!("{BRIDGE}.log")),
+        child: None,
+        instance: 0,
+        instances: Vec::new(),
+        restart_at: None,
+        setup_priority: None,
+    };
+    bridge.spawn(started)?;
+    let what = match sp.role {
+        Side::Plant => "a controller side to join",
+        Side::Controller => "the plant side's session",
+    };
+    eprintln!("quadctl: waiting for {what} (vehicle {}) ...", sp.vehicle);
+    let deadline = now_ns() + ((sp.join_timeout_s + JOIN_GRACE_S) * 1e9) as u64;
+    let joined: Joined = loop {
+        if let Ok(b) = std::fs::read(proc_dir.join(JOINED_FILE)) {
+            break serde_json::from_slice(&b).context("the bridge's session file")?;
+        }
+        let sig = ctx.signal.load(Ordering::Relaxed);
+        let gone = bridge.poll_exit(started);
+        if sig != 0 || gone.is_some() || now_ns() > deadline {
+            let tail = bridge.log_tail();
+            if gone.is_none() {
+                bridge.signal(libc::SIGTERM);
+                if let Some(mut c) = bridge.child.take() {
+                    let _ = c.wait();
+                }
+            }
+            match (sig, gone) {
+                (s, _) if s != 0 => bail!("stopped by signal {s} while waiting for {what}"),
+                (_, Some(st)) => bail!(
+                    "{BRIDGE} ended ({}) while waiting for {what}:\n{tail}",
+                    describe(&st)
+                ),
+                _ => bail!(
+                    "no word from {BRIDGE} within {:.0} s while waiting for {what}:\n{tail}",
+                    sp.join_timeout_s + JOIN_GRACE_S
+                ),
+            }
+        }
+        sleep_until_ns(now_ns() + TICK_NS);
+    };
+    let now = now_ns();
+    if joined.start_ns_local < now + JOIN_MIN_LEAD_NS {
+        bridge.signal(libc::SIGTERM);
+        bail!(
+            "joined run 0x{:016x} too late: its t0 is {:.2} s away on this host (at least {:.1} s needed to start the processes)",
+            joined.offer.run_id,
+            (joined.start_ns_local as f64 - now as f64) * 1e-9,
+            JOIN_MIN_LEAD_NS as f64 * 1e-9
+        );
+    }
+    let mut eff = opts.clone();
+    let env = match sp.role {
+        Side::Plant => env,
+        Side::Controller => {
+            let o = &joined.offer;
+            let mut sc: scenario::Scenario = toml::from_str(&o.scenario_toml)
+                .context("the plant side's scenario (are both sides the same quadctl version?)")?;
+            sc.realtime = opts.scenario.realtime.clone();
+            eff.controller = control_core::controller::ControllerKind::ALL
+                .into_iter()
+                .find(|k| k.name() == o.controller_kind)
+                .ok_or_else(|| anyhow!("the plant side asks for control law {:?}, which this quadctl does not know", o.controller_kind))?;
+            // The controller's configuration derived here must be the one the plant side
+            // derived: anything else is two versions of quadctl.
+            let mine = serde_json::to_value(setup::controller_task_config(
+                &effective_scenario(&sc),
+                eff.controller,
+            ))?;
+            let theirs: Value = serde_json::from_str(&o.controller_json)
+                .context("the plant side's controller configuration")?;
+            if mine != theirs {
+                bridge.signal(libc::SIGTERM);
+                bail!("the controller configuration derived here differs from the plant side's: the two hosts run different versions of quadctl");
+            }
+            eff.scenario = sc;
+            setup::rewrite_owner(
+                env.root(),
+                &Owner {
+                    pid: std::process::id() as i32,
+                    run_id: o.run_id,
+                    prefix: env.prefix().to_string(),
+                },
+            )?;
+            RunEnv::new(o.run_id, env.prefix(), env.root())?
+        }
+    };
+    eprintln!(
+        "quadctl: run 0x{:016x} joined; t0 in {:.2} s (clock offset to the other side {:.1} µs ± {:.1} µs)",
+        joined.offer.run_id,
+        (joined.start_ns_local as f64 - now as f64) * 1e-9,
+        joined.offset_ns * 1e-3,
+        joined.uncertainty_ns * 1e-3
+    );
+    Ok((
+        eff,
+        env,
+        SplitStart {
+            bridge,
+            start_ns: joined.start_ns_local,
+        },
+    ))
+}
+
+/// What every part of a run's supervision shares: where the binaries are, the run directory,
+/// the wall-clock start and the signal flag.
+struct Ctx<'a> {
+    bins: &'a Path,
+    out: &'a Path,
+    started: &'a Instant,
+    signal: &'a Arc<AtomicUsize>,
+}
+
+fn supervise(
+    opts: &RunOptions,
+    env: &RunEnv,
+    ctx: &Ctx,
+    hook: Option<&mut dyn SuperviseHook>,
+    split: Option<SplitStart>,
+) -> Result<RunOutcome> {
+    let (out, started) = (ctx.out, ctx.started);
+    // The effective configuration: every process reads its sections from this file.
+    let effective = effective_scenario(&opts.scenario);
     let sc = &effective;
     let scenario_path = out.join("scenario.toml");
     report::write_atomic(
@@ -309,7 +514,10 @@ fn supervise(
     let control: Publisher<msgs::Transport, RunControl, ()> = publisher(&control_svc)?;
 
     let cpu_start = CpuTimes::read();
-    let start_ns = now_ns() + (sc.realtime.startup_margin_s * 1e9) as u64;
+    let start_ns = match &split {
+        Some(s) => s.start_ns,
+        None => now_ns() + (sc.realtime.startup_margin_s * 1e9) as u64,
+    };
     let [plant_args, sensor_args, ctrl_args] =
         child_argv(env, out, start_ns, &scenario_path, &config_path);
     let rt = &sc.realtime;
@@ -323,7 +531,7 @@ fn supervise(
         .then_some(SETUP_PRIORITY),
         name,
         kind,
-        bin: bins.join(name),
+        bin: ctx.bins.join(name),
         args,
         log: out.join("proc").join(format!("{name}.log")),
         child: None,
@@ -332,13 +540,21 @@ fn supervise(
         restart_at: None,
     };
     // Consumers first, so the first samples find their subscribers.
-    let mut children = [
-        mk("rt-controller", ProcessKind::Controller, ctrl_args),
-        mk("sensors", ProcessKind::Sensors, sensor_args),
-        mk("plant-sim", ProcessKind::Plant, plant_args),
-    ];
+    let here = |side: bridge::role::Role| opts.split.as_ref().is_none_or(|sp| sp.role == side);
+    let mut children = Vec::new();
+    if here(bridge::role::Role::Controller) {
+        children.push(mk("rt-controller", ProcessKind::Controller, ctrl_args));
+    }
+    if here(bridge::role::Role::Plant) {
+        children.push(mk("sensors", ProcessKind::Sensors, sensor_args));
+        children.push(mk("plant-sim", ProcessKind::Plant, plant_args));
+    }
     for c in children.iter_mut() {
         c.spawn(started)?;
+    }
+    // A split run's bridge is running already: it is supervised as the others from here.
+    if let Some(s) = split {
+        children.push(s.bridge);
     }
     write_run_json(out, env, start_ns, &children)?;
 
@@ -367,7 +583,7 @@ fn supervise(
         interrupted_by: None,
         progress,
     };
-    run.watch(signal, hook)?;
+    run.watch(ctx.signal, hook)?;
     run.stop_children()?;
     let cpu_end = CpuTimes::read();
     if !run.rt_warned {
@@ -385,27 +601,30 @@ fn child_argv(
     scenario_path: &Path,
     config_path: &Path,
 ) -> [Vec<OsString>; 3] {
-    let common = || -> Vec<OsString> {
-        vec![
-            "--run-id".into(),
-            format!("0x{:x}", env.run_id()).into(),
-            "--prefix".into(),
-            env.prefix().into(),
-            "--ipc-root".into(),
-            env.root().into(),
-            "--start-ns".into(),
-            start_ns.to_string().into(),
-            "--run-dir".into(),
-            out.into(),
-            "--scenario".into(),
-            scenario_path.into(),
-            "--supervisor-pid".into(),
-            std::process::id().to_string().into(),
-        ]
-    };
+    let common = || child_common(env, out, start_ns, scenario_path);
     let mut ctrl_args = common();
     ctrl_args.extend([OsString::from("--config"), config_path.into()]);
     [common(), common(), ctrl_args]
+}
+
+/// Every child's arguments: the run's ids and paths (`rt_runtime::process::ChildArgs`).
+fn child_common(env: &RunEnv, out: &Path, start_ns: u64, scenario_path: &Path) -> Vec<OsString> {
+    vec![
+        "--run-id".into(),
+        format!("0x{:x}", env.run_id()).into(),
+        "--prefix".into(),
+        env.prefix().into(),
+        "--ipc-root".into(),
+        env.root().into(),
+        "--start-ns".into(),
+        start_ns.to_string().into(),
+        "--run-dir".into(),
+        out.into(),
+        "--scenario".into(),
+        scenario_path.into(),
+        "--supervisor-pid".into(),
+        std::process::id().to_string().into(),
+    ]
 }
 
 /// A run being supervised: its children, the recorder, the control topic and what happened.
@@ -419,7 +638,7 @@ struct Supervision<'a> {
     control: Publisher<msgs::Transport, RunControl, ()>,
     recorder: Recorder,
     node: msgs::iceoryx2::node::Node<msgs::Transport>,
-    children: [ChildProc; 3],
+    children: Vec<ChildProc>,
     control_seq: u64,
     fatal: Option<String>,
     rt_warned: bool,
@@ -639,7 +858,12 @@ impl Supervision<'_> {
         let mut processes = serde_json::Map::new();
         let mut topics: BTreeMap<String, BTreeMap<String, Value>> = BTreeMap::new();
         let mut ground_contacts = 0;
+        let mut bridge = Value::Null;
         for c in &self.children {
+            if c.name == BRIDGE {
+                bridge = bridge_entry(self.out, c);
+                continue;
+            }
             let health = self.recorder.last_health.get(&(c.kind as u8)).map(|h| {
                 json!({
                     "instance": h.instance, "cycles": h.cycles, "misses": h.misses,
@@ -702,6 +926,14 @@ impl Supervision<'_> {
             "topics": topics,
             "recorder": self.recorder.stats,
             "events": self.recorder.events,
+            "split": self.opts.split.as_ref().map(|sp| json!({
+                "role": sp.role.name(),
+                "vehicle": sp.vehicle,
+                "listen": sp.listen,
+                "connect": sp.connect,
+                "same_clock": sp.same_clock,
+            })),
+            "bridge": bridge,
         });
         report::write_atomic(
             self.out,
@@ -732,7 +964,7 @@ impl Supervision<'_> {
 fn rt_warning(out: &Path, children: &[ChildProc], force: bool) -> bool {
     let mut missing = false;
     let mut refused = Vec::new();
-    for c in children {
+    for c in children.iter().filter(|c| c.name != BRIDGE) {
         let path = out.join(format!("proc/{}.0.status.json", c.name));
         match std::fs::read(&path)
             .ok()
@@ -760,6 +992,22 @@ fn rt_warning(out: &Path, children: &[ChildProc], force: bool) -> bool {
         );
     }
     true
+}
+
+/// The bridge's instances and the report of its last one (counts per topic, clock offset).
+fn bridge_entry(out: &Path, c: &ChildProc) -> Value {
+    let report = c.instances.last().and_then(|i| {
+        let p = out.join(format!("proc/bridge.{}.report.json", i.instance));
+        serde_json::from_slice::<Value>(&std::fs::read(p).ok()?).ok()
+    });
+    json!({
+        "instances": c.instances.iter().map(|i| json!({
+            "instance": i.instance, "pid": i.pid, "exit": i.exit,
+            "wall_start_s": i.wall_start_s, "wall_end_s": i.wall_end_s,
+        })).collect::<Vec<_>>(),
+        "restarts": c.instances.len().saturating_sub(1),
+        "report": report,
+    })
 }
 
 fn write_run_json(out: &Path, env: &RunEnv, start_ns: u64, children: &[ChildProc]) -> Result<()> {
@@ -856,6 +1104,18 @@ pub fn table(summary: &RunSummary, timing: &Value) -> String {
                 us(&h["max_ns"])
             );
         }
+    }
+    let clock = &timing["bridge"]["report"]["clock"];
+    if let Some(e) = clock["estimate"].as_object() {
+        let f = |k: &str| e.get(k).and_then(Value::as_f64);
+        s += &format!(
+            "clock offset to the other side {:.1} µs ± {:.1} µs, drift {} ({} pings, {} unanswered)\n",
+            f("offset_ns").unwrap_or(f64::NAN) * 1e-3,
+            f("uncertainty_ns").unwrap_or(f64::NAN) * 1e-3,
+            f("drift_ppm").map_or("-".into(), |d| format!("{d:.2} ppm")),
+            clock["pings"],
+            clock["unanswered"]
+        );
     }
     if let Some(st) = timing["host"]["steal_s"].as_f64() {
         s += &format!(

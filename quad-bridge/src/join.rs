@@ -1,0 +1,160 @@
+//! The two sides agreeing on one run (see `bridge::session`): the plant side's bridge hosts
+//! the offer its supervisor wrote, fixing t0 at the first ask; the controller side's bridge
+//! asks until an offer comes, measures the clock offset, and writes what it learned (t0 on
+//! this host's clock) for its supervisor. Both write `proc/session.joined.json`, which their
+//! supervisor waits for before it starts the real-time processes.
+
+use crate::clock::{self, SharedClock};
+use anyhow::{bail, Context, Result};
+use bridge::key::VehicleId;
+use bridge::role::Role;
+use bridge::session::{session_key, Joined, SessionOffer, JOINED_FILE};
+use rt_runtime::now_ns;
+use rt_runtime::process::StopFlag;
+use std::path::Path;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+use zenoh::query::{ConsolidationMode, QueryTarget};
+use zenoh::Wait;
+
+/// Exchanges measured before t0 is mapped (a fraction of a second at 10 ms spacing).
+const JOIN_EXCHANGES: usize = 24;
+
+fn write_joined(run_dir: &Path, j: &Joined) -> Result<()> {
+    let dir = run_dir.join("proc");
+    std::fs::create_dir_all(&dir).context("proc/")?;
+    let tmp = dir.join(format!("{JOINED_FILE}.tmp"));
+    std::fs::write(&tmp, serde_json::to_vec_pretty(j)?)
+        .with_context(|| format!("{}", tmp.display()))?;
+    std::fs::rename(&tmp, dir.join(JOINED_FILE)).context("renaming the session file")?;
+    Ok(())
+}
+
+/// Hosts `offer`: answers `quad/<vehicle>/session`; the first ask fixes t0 at `margin` ahead
+/// and writes the session file.
+pub fn host(
+    session: &zenoh::Session,
+    vehicle: &VehicleId,
+    offer: SessionOffer,
+    margin: Duration,
+    run_dir: &Path,
+) -> Result<zenoh::query::Queryable<()>> {
+    let fixed: Arc<Mutex<Option<u64>>> = Arc::new(Mutex::new(None));
+    let run_dir = run_dir.to_path_buf();
+    let f = fixed;
+    let q = session
+        .declare_queryable(session_key(vehicle))
+        .callback(move |query| {
+            let start = {
+                let mut g = f.lock().unwrap_or_else(|e| e.into_inner());
+                match *g {
+                    Some(s) => s,
+                    None => {
+                        let s = now_ns() + margin.as_nanos() as u64;
+                        let j = Joined {
+                            offer: SessionOffer {
+                                start_ns: s,
+                                ..offer.clone()
+                            },
+                            start_ns_local: s,
+                            offset_ns: 0.0,
+                            uncertainty_ns: 0.0,
+                        };
+                        if let Err(e) = write_joined(&run_dir, &j) {
+                            eprintln!("quad-bridge: {e:#}");
+                            return;
+                        }
+                        *g = Some(s);
+                        s
+                    }
+                }
+            };
+            let offer = SessionOffer {
+                start_ns: start,
+                ..offer.clone()
+            };
+            if let Ok(bytes) = serde_json::to_vec(&offer) {
+                let _ = query.reply(query.key_expr().clone(), bytes).wait();
+            }
+        })
+        .wait()
+        .map_err(|e| anyhow::anyhow!("zenoh session queryable: {e}"))?;
+    Ok(q)
+}
+
+/// Asks for the vehicle's session until an offer comes (or `timeout`, or the stop), measures
+/// the offset, and writes the session file with t0 on this host's clock.
+pub fn join(
+    session: &zenoh::Session,
+    vehicle: &VehicleId,
+    timeout: Duration,
+    run_dir: &Path,
+    stop: &StopFlag,
+    state: &SharedClock,
+) -> Result<Joined> {
+    let started = Instant::now();
+    let offer = loop {
+        if stop.is_set() {
+            bail!("stopped before a plant side offered vehicle {vehicle}");
+        }
+        if started.elapsed() > timeout {
+            bail!(
+                "no plant side offered vehicle {vehicle} within {:.0} s (--join-timeout): is `quadctl run --role plant` running and reachable at the --connect endpoint?",
+                timeout.as_secs_f64()
+            );
+        }
+        let replies = session
+            .get(session_key(vehicle))
+            .target(QueryTarget::All)
+            .consolidation(ConsolidationMode::None)
+            .timeout(Duration::from_secs(1))
+            .wait()
+            .map_err(|e| anyhow::anyhow!("zenoh session query: {e}"))?;
+        let mut offers: Vec<SessionOffer> = Vec::new();
+        while let Ok(r) = replies.recv() {
+            if let Ok(s) = r.result() {
+                match serde_json::from_slice::<SessionOffer>(&s.payload().to_bytes()) {
+                    Ok(o) if !offers.iter().any(|x| x.run_id == o.run_id) => offers.push(o),
+                    Ok(_) => {}
+                    Err(e) => eprintln!("quad-bridge: an unreadable session offer: {e}"),
+                }
+            }
+        }
+        match offers.len() {
+            0 => std::thread::sleep(Duration::from_millis(200)),
+            1 => break offers.remove(0),
+            _ => bail!(
+                "{} runs offer vehicle {vehicle} (run ids {}): give each vehicle one plant side",
+                offers.len(),
+                offers
+                    .iter()
+                    .map(|o| format!("0x{:016x}", o.run_id))
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            ),
+        }
+    };
+    let key = clock::peer_key(vehicle, Role::Controller);
+    let mut sync = clock::new_sync();
+    for _ in 0..JOIN_EXCHANGES {
+        clock::ping_once(session, &key, offer.run_id, &mut sync, state);
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let Some(e) = sync.estimate() else {
+        bail!(
+            "the plant side of run 0x{:016x} answered its session but none of {JOIN_EXCHANGES} clock pings",
+            offer.run_id
+        );
+    };
+    // t0 may be past already: a restarted bridge rejoins a run that is flying (its
+    // supervisor judges the first join).
+    let local = (offer.start_ns as f64 - e.offset_ns).max(1.0);
+    let j = Joined {
+        start_ns_local: local.round() as u64,
+        offset_ns: e.offset_ns,
+        uncertainty_ns: e.uncertainty_ns,
+        offer,
+    };
+    write_joined(run_dir, &j)?;
+    Ok(j)
+}

@@ -1,0 +1,185 @@
+//! A run split in two over Zenoh (issue 15): `--role plant` hosts the run (plant-sim, sensors,
+//! the scenario), `--role controller` joins it from a Linux time namespace whose
+//! CLOCK_MONOTONIC is 7 s ahead, the two joined only by loopback TCP. The split run flies the
+//! mission as a one-host run does, and each side measures the other's clock offset to within
+//! 100 µs of the 7 s injected. Nothing here asserts a timing.
+
+mod common;
+
+use common::{json, serial, short_scenario, text};
+use serde_json::Value;
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+/// The controller side's CLOCK_MONOTONIC ahead of the plant side's (s).
+const SHIFT_S: i64 = 7;
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .map(|a| a.port())
+        .expect("a free port")
+}
+
+/// Until something accepts on `port` (bounded: a stalled VM pauses everything alike).
+fn wait_listening(port: u16) {
+    let deadline = Instant::now() + Duration::from_secs(60);
+    while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
+        assert!(Instant::now() < deadline, "nothing listens on {port}");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// Whether this host can give a process a shifted CLOCK_MONOTONIC (root, time namespaces).
+fn time_namespaces() -> bool {
+    Command::new("unshare")
+        .args(["--time", "--monotonic", "1", "true"])
+        .stderr(Stdio::null())
+        .status()
+        .is_ok_and(|s| s.success())
+}
+
+fn rms(dir: &Path, axis: &str) -> f64 {
+    json(&dir.join("summary.json"))["adrc"][axis]["rms_error"]
+        .as_f64()
+        .unwrap_or_else(|| panic!("{}: no {axis} rms", dir.display()))
+}
+
+fn clock_of(dir: &Path) -> Value {
+    json(&dir.join("timing.json"))["bridge"]["report"]["clock"].clone()
+}
+
+#[test]
+fn a_split_run_across_shifted_clocks_flies_as_one_host_and_measures_the_offset() {
+    let _g = serial();
+    let d = tempfile::tempdir().expect("tempdir");
+    let scen = short_scenario(d.path(), 20.0);
+    let q = common::quadctl_bin();
+    let (one, plant, ctrl) = (
+        d.path().join("one"),
+        d.path().join("plant"),
+        d.path().join("ctrl"),
+    );
+    let o = Command::new(&q)
+        .args(["run", "--scenario"])
+        .arg(&scen)
+        .arg("--out")
+        .arg(&one)
+        .output()
+        .expect("quadctl runs");
+    assert!(o.status.success(), "one-host run: {}", text(&o));
+
+    let port = free_port();
+    let plant_side = Command::new(&q)
+        .args([
+            "run",
+            "--role",
+            "plant",
+            "--join-timeout",
+            "60",
+            "--scenario",
+        ])
+        .arg(&scen)
+        .arg("--out")
+        .arg(&plant)
+        .args(["--listen", &format!("tcp/127.0.0.1:{port}")])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("the plant side starts");
+    wait_listening(port);
+    let shifted = time_namespaces();
+    let mut c = if shifted {
+        let mut c = Command::new("unshare");
+        c.args(["--time", "--monotonic", &SHIFT_S.to_string()])
+            .arg(&q);
+        c
+    } else {
+        eprintln!("no time namespaces here (not root?): both sides share one clock; the offset is checked against 0");
+        Command::new(&q)
+    };
+    let o = c
+        .args([
+            "run",
+            "--role",
+            "controller",
+            "--join-timeout",
+            "60",
+            "--out",
+        ])
+        .arg(&ctrl)
+        .args(["--connect", &format!("tcp/127.0.0.1:{port}")])
+        .output()
+        .expect("the controller side runs");
+    let p = plant_side.wait_with_output().expect("the plant side ends");
+    assert!(o.status.success(), "controller side: {}", text(&o));
+    assert!(p.status.success(), "plant side: {}", text(&p));
+
+    // One run: both sides carry the same id, and each recorded the whole vehicle.
+    let (tp, tc) = (
+        json(&plant.join("timing.json")),
+        json(&ctrl.join("timing.json")),
+    );
+    assert_eq!(tp["run_id"], tc["run_id"], "one run id on both sides");
+    assert_eq!(tp["split"]["role"], "plant");
+    assert_eq!(tc["split"]["role"], "controller");
+    let names = |t: &Value| -> Vec<String> {
+        t["processes"]
+            .as_object()
+            .map(|m| m.keys().cloned().collect())
+            .unwrap_or_default()
+    };
+    assert_eq!(names(&tp), ["plant-sim", "sensors"], "{tp:#}");
+    assert_eq!(names(&tc), ["rt-controller"], "{tc:#}");
+
+    // Tracking within 10 % (+1 cm) of the one-host run, on both sides' records.
+    for axis in ["x", "y", "z"] {
+        let base = rms(&one, axis);
+        for side in [&plant, &ctrl] {
+            let r = rms(side, axis);
+            assert!(
+                r <= 1.1 * base + 0.01,
+                "{axis}: rms {r} m on the {} side against {base} m on one host",
+                side.display()
+            );
+            eprintln!(
+                "{axis}: rms {r:.4} m ({}) vs {base:.4} m (one host)",
+                side.display()
+            );
+        }
+    }
+
+    // The offset each side measured, against the shift injected: within its own bound (half
+    // the round trip: a physical certainty) and within 100 µs (the acceptance).
+    let truth = if shifted { SHIFT_S as f64 * 1e9 } else { 0.0 };
+    for (dir, want) in [(&plant, truth), (&ctrl, -truth)] {
+        let c = clock_of(dir);
+        let e = &c["estimate"];
+        let (off, unc) = (
+            e["offset_ns"]
+                .as_f64()
+                .unwrap_or_else(|| panic!("no estimate: {c:#}")),
+            e["uncertainty_ns"].as_f64().expect("bound"),
+        );
+        let err = off - want;
+        eprintln!(
+            "{}: offset {off:.0} ns, error {err:.0} ns, bound {unc:.0} ns, drift {} ppm, {} pings",
+            dir.display(),
+            e["drift_ppm"],
+            c["pings"]
+        );
+        assert!(
+            err.abs() <= unc,
+            "error {err} ns beyond the bound {unc} ns: {c:#}"
+        );
+        assert!(err.abs() <= 100_000.0, "error {err} ns over 100 µs: {c:#}");
+    }
+    let joined = json(&ctrl.join("proc/session.joined.json"));
+    let err = joined["offset_ns"].as_f64().expect("offset") + truth;
+    eprintln!("t0 mapped with an offset {err:.0} ns off");
+    assert!(
+        err.abs() <= joined["uncertainty_ns"].as_f64().expect("bound"),
+        "{joined:#}"
+    );
+}
