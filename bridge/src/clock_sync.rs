@@ -7,8 +7,12 @@
 //!
 //! and θ is off from the true offset by at most δ/2 (exactly when the two directions' delays
 //! differ by δ). Queueing only ever adds delay, so of the last exchanges the one with the
-//! smallest δ is the most trustworthy (NTP's clock filter); its δ/2 is the uncertainty. Drift
-//! (ppm) is the slope of the filtered offsets against local time. No clock is read here.
+//! smallest δ is the most trustworthy (NTP's clock filter). An older exchange's bound grows
+//! with its age at [`AGING_PPM`] (the clocks may drift apart that fast), so a burst of
+//! congested exchanges keeps the good one from before it instead of taking the least bad of
+//! the burst (on a busy two-core VM over UDP such a burst once moved the offset 2.3 ms), and a
+//! fresh good one replaces an old one. Its bound is the uncertainty. Drift (ppm) is the slope
+//! of the filtered offsets against local time. No clock is read here.
 
 use serde::Serialize;
 use std::collections::VecDeque;
@@ -91,6 +95,10 @@ pub struct ClockSync {
     refused: u64,
 }
 
+/// How fast an exchange's bound grows with its age (parts per million): two free-running
+/// crystal clocks stay well within this of each other.
+pub const AGING_PPM: f64 = 50.0;
+
 /// Local time (ns) the drift fit needs to span before it is reported.
 const DRIFT_MIN_SPAN_NS: u64 = 10_000_000_000;
 
@@ -127,10 +135,15 @@ impl ClockSync {
         }
     }
 
+    /// The exchange with the smallest bound now (δ/2 plus its aging), as (t4, offset, bound).
     fn best(&self) -> Option<(u64, f64, f64)> {
+        let now = self.recent.back()?.0;
         self.recent
             .iter()
-            .copied()
+            .map(|&(t4, off, delay)| {
+                let age = now.saturating_sub(t4) as f64;
+                (t4, off, delay / 2.0 + age * AGING_PPM * 1e-6)
+            })
             .min_by(|a, b| a.2.total_cmp(&b.2))
     }
 
@@ -155,10 +168,10 @@ impl ClockSync {
     }
 
     pub fn estimate(&self) -> Option<OffsetEstimate> {
-        let (at, offset, delay) = self.best()?;
+        let (at, offset, bound) = self.best()?;
         Some(OffsetEstimate {
             offset_ns: offset,
-            uncertainty_ns: delay / 2.0,
+            uncertainty_ns: bound,
             drift_ppm: self.drift_ppm(),
             at_ns: at,
             exchanges: self.exchanges,
@@ -195,7 +208,8 @@ mod tests {
         n: usize,
     ) -> (ClockSync, f64) {
         let mut rng = Lcg(7);
-        let mut sync = ClockSync::new(8);
+        // The window quad-bridge uses.
+        let mut sync = ClockSync::new(64);
         let peer = |local: f64| local + offset_ns + drift_ppm * 1e-6 * local;
         // Late enough that the peer clock (offset negative) is positive too.
         let mut t = 20e9;
@@ -235,6 +249,52 @@ mod tests {
         );
         assert!(err < 100e3, "{err} ns");
         assert_eq!((e.exchanges, e.refused), (200, 0));
+    }
+
+    #[test]
+    fn a_burst_of_congested_exchanges_keeps_the_good_estimate() {
+        // 40 clean exchanges (100 µs each way), then 8 whose outbound leg queued 3-5 ms: the
+        // least bad of those alone would be ~1.5 ms off.
+        let mut sync = ClockSync::new(64);
+        let offset = 2e9;
+        let mut t = 10e9;
+        let add = |sync: &mut ClockSync, up: f64, down: f64, t: f64| {
+            sync.add(Exchange {
+                t1: t as u64,
+                t2: (t + up + offset) as u64,
+                t3: (t + up + offset) as u64,
+                t4: (t + up + down) as u64,
+            })
+        };
+        for _ in 0..40 {
+            add(&mut sync, 100e3, 100e3, t);
+            t += 100e6;
+        }
+        for i in 0..8 {
+            add(&mut sync, 3e6 + 250e3 * i as f64, 100e3, t);
+            t += 100e6;
+        }
+        let e = sync.estimate().expect("estimate");
+        assert!((e.offset_ns - offset).abs() < 1e3, "{e:?}");
+        assert!(e.uncertainty_ns < 200e3, "aged 0.8 s at 50 ppm: {e:?}");
+        // The window alone (the newest 8) would have taken the burst.
+        let mut narrow = ClockSync::new(8);
+        let mut t = 10e9;
+        for i in 0..48 {
+            let up = if i < 40 {
+                100e3
+            } else {
+                3e6 + 250e3 * (i - 40) as f64
+            };
+            add(&mut narrow, up, 100e3, t);
+            t += 100e6;
+        }
+        let n = narrow.estimate().expect("estimate");
+        assert!((n.offset_ns - offset).abs() > 1e6, "{n:?}");
+        assert!(
+            (n.offset_ns - offset).abs() <= n.uncertainty_ns,
+            "still within its bound"
+        );
     }
 
     #[test]

@@ -17,8 +17,9 @@ use std::time::Duration;
 use zenoh::query::{ConsolidationMode, QueryTarget};
 use zenoh::Wait;
 
-/// Exchanges the minimum-delay filter looks at.
-const WINDOW: usize = 8;
+/// Exchanges the minimum-delay filter looks at: 6.4 s at 10 Hz, so a few seconds of a
+/// congested link keep the good exchange from before (its bound aging at 50 ppm).
+const WINDOW: usize = 64;
 /// Ping spacing while the estimate settles (the first exchanges), then afterwards.
 const FAST: Duration = Duration::from_millis(10);
 const FAST_EXCHANGES: u64 = 40;

@@ -17,8 +17,15 @@ use std::time::{Duration, Instant};
 use zenoh::query::{ConsolidationMode, QueryTarget};
 use zenoh::Wait;
 
-/// Exchanges measured before t0 is mapped (a fraction of a second at 10 ms spacing).
+/// Exchanges measured before t0 is mapped, at 10 ms spacing: at least the first number, then
+/// on until the offset's bound is within [`JOIN_MAX_UNCERTAINTY_NS`], at most the second.
 const JOIN_EXCHANGES: usize = 24;
+const JOIN_MAX_EXCHANGES: usize = 300;
+/// t0 is mapped once the offset is known this well (ns). The controller's cycle boundaries are
+/// t0 + k·period on its clock: an error in t0 moves every sample's arrival against its
+/// deadline by as much (a first UDP estimate 2.3 ms off left 0.8 ms of a 3.1 ms margin, and a
+/// quarter of the cycles ran without their sample).
+const JOIN_MAX_UNCERTAINTY_NS: f64 = 250_000.0;
 
 fn write_joined(run_dir: &Path, j: &Joined) -> Result<()> {
     let dir = run_dir.join("proc");
@@ -136,16 +143,32 @@ pub fn join(
     };
     let key = clock::peer_key(vehicle, Role::Controller);
     let mut sync = clock::new_sync();
-    for _ in 0..JOIN_EXCHANGES {
+    for i in 0..JOIN_MAX_EXCHANGES {
+        if stop.is_set() {
+            bail!("stopped while measuring the clock offset");
+        }
         clock::ping_once(session, &key, offer.run_id, &mut sync, state);
+        let good = sync
+            .estimate()
+            .is_some_and(|e| e.uncertainty_ns <= JOIN_MAX_UNCERTAINTY_NS);
+        if i + 1 >= JOIN_EXCHANGES && good {
+            break;
+        }
         std::thread::sleep(Duration::from_millis(10));
     }
     let Some(e) = sync.estimate() else {
         bail!(
-            "the plant side of run 0x{:016x} answered its session but none of {JOIN_EXCHANGES} clock pings",
+            "the plant side of run 0x{:016x} answered its session but none of {JOIN_MAX_EXCHANGES} clock pings",
             offer.run_id
         );
     };
+    if e.uncertainty_ns > JOIN_MAX_UNCERTAINTY_NS {
+        eprintln!(
+            "quad-bridge: warning: t0 mapped with an offset known only to ±{:.0} µs after {JOIN_MAX_EXCHANGES} exchanges (wanted ±{:.0} µs): a slow or congested link",
+            e.uncertainty_ns * 1e-3,
+            JOIN_MAX_UNCERTAINTY_NS * 1e-3
+        );
+    }
     // t0 may be past already: a restarted bridge rejoins a run that is flying (its
     // supervisor judges the first join).
     let local = (offer.start_ns as f64 - e.offset_ns).max(1.0);

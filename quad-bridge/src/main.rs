@@ -76,6 +76,10 @@ struct Args {
     /// How long --join waits for a plant side (s).
     #[arg(long, default_value_t = 120.0)]
     join_timeout_s: f64,
+    /// An incoming frame longer than this on the way (relay to arrival, ms) is dropped and
+    /// counted as expired: the backlog an outage leaves in the network's buffers.
+    #[arg(long, default_value_t = 50.0)]
+    max_transit_ms: f64,
     /// How far ahead of the first join t0 is fixed (ms): the joining side's set-up.
     #[arg(long, default_value_t = 3000)]
     start_margin_ms: u64,
@@ -234,10 +238,17 @@ fn run(a: Args) -> Result<()> {
 
     // Incoming: the other side's topics, checked, into newest-sample-wins slots; the
     // publisher thread puts them on this host's services.
+    if !(a.max_transit_ms.is_finite() && a.max_transit_ms > 0.0 && a.max_transit_ms <= 10_000.0) {
+        anyhow::bail!(
+            "--max-transit-ms = {}: out of range (allowed: 0 < ms <= 10000)",
+            a.max_transit_ms
+        );
+    }
     let incoming = Arc::new(Incoming::new(
         role.receives(),
         clock_state.clone(),
         a.same_clock,
+        (a.max_transit_ms * 1e6) as i64,
     ));
     let (ready_tx, ready_rx) = std::sync::mpsc::sync_channel(1);
     let publisher_thread = {

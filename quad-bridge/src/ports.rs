@@ -40,6 +40,12 @@ pub struct TopicCounts {
     pub send_errors: u64,
     /// Incoming frames dropped because no clock offset was known yet to map their stamps.
     pub unsynced: u64,
+    /// Incoming frames dropped because they spent longer than the transit limit on the way
+    /// (the backlog a link outage leaves in the network's buffers).
+    pub expired: u64,
+    /// The longest transit of a frame that was accepted, and of any frame (ns).
+    pub max_transit_ns: i64,
+    pub max_transit_seen_ns: i64,
     /// The newest frame's one-way age on arrival (ns): relay stamp to arrival, the relay
     /// stamp mapped onto this host's clock with the offset (raw when none is known yet).
     pub last_transit_ns: i64,
@@ -67,10 +73,17 @@ pub struct Incoming {
     clock: SharedClock,
     /// Both sides read one clock (one host): stamps cross unmapped.
     same_clock: bool,
+    /// A frame longer than this on the way is dropped (ns).
+    max_transit_ns: i64,
 }
 
 impl Incoming {
-    pub fn new(topics: impl Iterator<Item = Topic>, clock: SharedClock, same_clock: bool) -> Self {
+    pub fn new(
+        topics: impl Iterator<Item = Topic>,
+        clock: SharedClock,
+        same_clock: bool,
+        max_transit_ns: i64,
+    ) -> Self {
         let topics: Vec<Topic> = topics.collect();
         let (wake, woken) = sync_channel(1);
         Self {
@@ -86,6 +99,7 @@ impl Incoming {
             woken: Mutex::new(Some(woken)),
             clock,
             same_clock,
+            max_transit_ns,
         }
     }
 
@@ -130,8 +144,18 @@ impl Incoming {
                     c.gaps += h.relay_seq.saturating_sub(prev + 1);
                 }
                 c.last_seq = Some(h.relay_seq);
-                c.last_transit_ns =
+                let transit =
                     (rt_runtime::now_ns() as f64 - (h.relay_ns as f64 - offset)).round() as i64;
+                c.last_transit_ns = transit;
+                c.max_transit_seen_ns = c.max_transit_seen_ns.max(transit);
+                // What sat in the network's buffers through an outage describes the past:
+                // published, it would be judged late (a data-triggered cycle measures its
+                // lateness from the sample's publication) and crowd out the fresh samples.
+                if transit > self.max_transit_ns {
+                    c.expired += 1;
+                    return;
+                }
+                c.max_transit_ns = c.max_transit_ns.max(transit);
                 self.slots[i].put(bytes.to_vec());
                 // Full: the publisher is already due to wake.
                 let _ = self.wake.try_send(());

@@ -53,14 +53,11 @@ fn clock_of(dir: &Path) -> Value {
 #[test]
 fn a_split_run_across_shifted_clocks_flies_as_one_host_and_measures_the_offset() {
     let _g = serial();
-    let d = tempfile::tempdir().expect("tempdir");
-    let scen = short_scenario(d.path(), 20.0);
+    let (_tmp, dir) = common::scratch_dir();
+    let d = dir.as_path();
+    let scen = short_scenario(d, 20.0);
     let q = common::quadctl_bin();
-    let (one, plant, ctrl) = (
-        d.path().join("one"),
-        d.path().join("plant"),
-        d.path().join("ctrl"),
-    );
+    let (one, plant, ctrl) = (d.join("one"), d.join("plant"), d.join("ctrl"));
     let o = Command::new(&q)
         .args(["run", "--scenario"])
         .arg(&scen)
@@ -71,19 +68,9 @@ fn a_split_run_across_shifted_clocks_flies_as_one_host_and_measures_the_offset()
     assert!(o.status.success(), "one-host run: {}", text(&o));
 
     let port = free_port();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
     let plant_side = Command::new(&q)
-        .args([
-            "run",
-            "--role",
-            "plant",
-            "--join-timeout",
-            "60",
-            "--scenario",
-        ])
-        .arg(&scen)
-        .arg("--out")
-        .arg(&plant)
-        .args(["--listen", &format!("tcp/127.0.0.1:{port}")])
+        .args(common::plant_side_args(&scen, &plant, &endpoint))
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
@@ -100,16 +87,7 @@ fn a_split_run_across_shifted_clocks_flies_as_one_host_and_measures_the_offset()
         Command::new(&q)
     };
     let o = c
-        .args([
-            "run",
-            "--role",
-            "controller",
-            "--join-timeout",
-            "60",
-            "--out",
-        ])
-        .arg(&ctrl)
-        .args(["--connect", &format!("tcp/127.0.0.1:{port}")])
+        .args(common::controller_side_args(&ctrl, &endpoint))
         .output()
         .expect("the controller side runs");
     let p = plant_side.wait_with_output().expect("the plant side ends");

@@ -75,6 +75,18 @@ fn tenth() -> f64 {
 /// changes (the paper's moments vary at 0.1 rad/s).
 const TRIM_TAU_S: f64 = 1.0;
 
+/// How far off its instant an input may be stamped and still be that instant's (ns): stamped
+/// up to this much before, it completes the instant; up to this much after, it does not close
+/// the instant (step it with the sample before). On one host the inputs are stamped on the
+/// instants exactly; across hosts (issue 15) their stamps are mapped through a measured clock
+/// offset that wanders by tens of µs, and exact comparisons then, with the offset moved one
+/// way since the run's t0 was mapped, left every instant incomplete (the last command held in
+/// 763 of 2018 cycles), and with it moved the other way, stepped every instant on the sample
+/// before (a period of extra delay; the vehicle oscillated at 6 rad/s and crashed). Less than
+/// half the finest spacing of the inputs' stamps (0.5 ms: the 1 kHz IMU, and the GPS half a
+/// step early), so a run on one host, lockstep included, steps exactly as before.
+const INSTANT_TOLERANCE_NS: u64 = 250_000;
+
 /// Attitude envelope for leaving a failsafe whose descent law flew the vehicle: roll and pitch
 /// (rad) and body-rate norm (rad/s).
 const RECOVERY_TILT_RAD: f64 = 0.2;
@@ -1200,7 +1212,10 @@ impl ControllerTask {
                         _ => inp.baro[b].header.stamp_ns,
                     };
                     // Every instant before this input is complete: step the law for it.
-                    while j <= index && stamp > instant_ns(j) && self.newest_input_ns.is_some() {
+                    while j <= index
+                        && stamp > instant_ns(j).saturating_add(INSTANT_TOLERANCE_NS)
+                        && self.newest_input_ns.is_some()
+                    {
                         self.step_law(j);
                         j += 1;
                     }
@@ -1226,7 +1241,7 @@ impl ControllerTask {
             MeasurementSource::Truth => {
                 for m in inp.measured {
                     while j <= index
-                        && m.header.stamp_ns > instant_ns(j)
+                        && m.header.stamp_ns > instant_ns(j).saturating_add(INSTANT_TOLERANCE_NS)
                         && self.newest_measured.is_some()
                     {
                         self.step_law(j);
@@ -1286,7 +1301,11 @@ impl ControllerTask {
         let (start_ns, period_ns) = (self.start_ns, self.period_ns);
         let instant_ns = move |j: u64| start_ns.saturating_add(j.saturating_mul(period_ns));
         let mut j = self.next_instant;
-        while j <= index && self.newest_input_ns.is_some_and(|s| s >= instant_ns(j)) {
+        while j <= index
+            && self
+                .newest_input_ns
+                .is_some_and(|s| s.saturating_add(INSTANT_TOLERANCE_NS) >= instant_ns(j))
+        {
             self.step_law(j);
             j += 1;
         }
@@ -1655,6 +1674,44 @@ pub(crate) mod tests {
         bad = c;
         bad.recovery_cycles = 0;
         assert_eq!(bad.validate().expect_err("0").field, "recovery_cycles");
+    }
+
+    /// Stamps mapped from another host's clock land a few tens of µs off the instants, either
+    /// side: the law flies exactly as on exact stamps (no hold, no period of extra delay),
+    /// while a sample a whole IMU period early or late is not that instant's.
+    #[test]
+    fn inputs_stamped_just_off_their_instant_are_that_instants() {
+        let fly = |shift_ns: i64| {
+            let mut task =
+                ControllerTask::new(config(MeasurementSource::Truth), 1, T0, false).expect("task");
+            (0..50u64)
+                .map(|k| {
+                    let mut m = hover_measurement(k);
+                    m.position[0] = 0.01 * (k as f64 * 0.3).sin();
+                    m.header.stamp_ns = m.header.stamp_ns.saturating_add_signed(shift_ns).max(1);
+                    let out = task.cycle(&input(k, &[m]));
+                    (out.telemetry.mode, out.command.rotor_forces)
+                })
+                .collect::<Vec<_>>()
+        };
+        let exact = fly(0);
+        assert!(exact[10..]
+            .iter()
+            .all(|(m, _)| *m == ControllerMode::Normal as u8));
+        let tol = INSTANT_TOLERANCE_NS as i64;
+        for shift in [-tol, -40_000, 40_000, tol] {
+            assert_eq!(fly(shift), exact, "stamps {shift} ns off");
+        }
+        let early = fly(-1_000_000);
+        let held = early[10..]
+            .iter()
+            .filter(|(m, _)| *m == ControllerMode::Hold as u8);
+        assert_eq!(held.count(), 40, "1 ms early completes no instant");
+        assert_ne!(
+            fly(1_000_000),
+            exact,
+            "1 ms late closes its instant: a period later"
+        );
     }
 
     #[test]

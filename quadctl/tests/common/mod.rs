@@ -138,3 +138,50 @@ pub fn check_mcap(dir: &Path) {
         .expect("python3 runs");
     assert!(o.status.success(), "{}", text(&o));
 }
+
+/// `quadctl run` arguments of a split run's plant side (issue 15): hosts `scenario`, listens
+/// on `endpoint`.
+pub fn plant_side_args(scenario: &Path, out: &Path, endpoint: &str) -> Vec<std::ffi::OsString> {
+    let mut a: Vec<std::ffi::OsString> = ["run", "--role", "plant", "--join-timeout", "60"]
+        .iter()
+        .map(Into::into)
+        .collect();
+    a.extend([
+        "--scenario".into(),
+        scenario.into(),
+        "--out".into(),
+        out.into(),
+    ]);
+    a.extend(["--listen".into(), endpoint.into()]);
+    a
+}
+
+/// `quadctl run` arguments of a split run's controller side: joins the plant side at
+/// `endpoint`.
+pub fn controller_side_args(out: &Path, endpoint: &str) -> Vec<std::ffi::OsString> {
+    let mut a: Vec<std::ffi::OsString> = ["run", "--role", "controller", "--join-timeout", "60"]
+        .iter()
+        .map(Into::into)
+        .collect();
+    a.extend([
+        "--out".into(),
+        out.into(),
+        "--connect".into(),
+        endpoint.into(),
+    ]);
+    a
+}
+
+/// A test's scratch directory: removed at the end, or kept (and named) with `QC_KEEP=1` for a
+/// look after a failure. Hold the first element as long as the directory is used.
+pub fn scratch_dir() -> (Option<tempfile::TempDir>, PathBuf) {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    if std::env::var_os("QC_KEEP").is_some() {
+        let p = tmp.keep();
+        eprintln!("keeping {}", p.display());
+        (None, p)
+    } else {
+        let p = tmp.path().to_path_buf();
+        (Some(tmp), p)
+    }
+}

@@ -1,0 +1,334 @@
+//! A split run (issue 15) across two Linux network namespaces joined by a veth pair, over
+//! UDP, the link cut for 1 s mid-flight (an nftables rule drops everything on the plant side's
+//! veth, as a cable cut between the hosts would): the controller side enters its IMU-stale failsafe a few
+//! periods after the cut, the plant side its stale-command action, both leave them when the link
+//! returns, the vehicle does not diverge, and the bridges count what the outage cost (frames the
+//! link dropped, and the backlog that came late and was expired). Root only (namespaces);
+//! addresses only inside the namespaces the test creates and removes. Tolerances are in the
+//! run's own time (scenario seconds), bracketed by clock readings around the cut, so a stalled
+//! VM widens the bracket instead of failing the test.
+
+mod common;
+
+use common::{json, serial, short_scenario, text};
+use serde_json::Value;
+use std::path::Path;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+fn mono_ns() -> u64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: a valid timespec to write into.
+    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
+    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+}
+
+fn ip(args: &[&str]) -> bool {
+    Command::new("ip")
+        .args(args)
+        .stderr(Stdio::null())
+        .status()
+        .is_ok_and(|s| s.success())
+}
+
+/// Two namespaces and the veth pair between them; removed on drop (with the veth inside).
+struct NetnsPair {
+    a: String,
+    b: String,
+    veth_a: String,
+}
+
+const ADDR_A: &str = "10.213.0.1";
+
+impl NetnsPair {
+    fn new() -> Option<Self> {
+        let id = std::process::id();
+        let p = Self {
+            a: format!("qca{id}"),
+            b: format!("qcb{id}"),
+            veth_a: format!("qva{id}"),
+        };
+        let veth_b = format!("qvb{id}");
+        let ok = ip(&["netns", "add", &p.a])
+            && ip(&["netns", "add", &p.b])
+            && ip(&[
+                "link", "add", &p.veth_a, "type", "veth", "peer", "name", &veth_b,
+            ])
+            && ip(&["link", "set", &p.veth_a, "netns", &p.a])
+            && ip(&["link", "set", &veth_b, "netns", &p.b])
+            && ip(&[
+                "-n",
+                &p.a,
+                "addr",
+                "add",
+                &format!("{ADDR_A}/30"),
+                "dev",
+                &p.veth_a,
+            ])
+            && ip(&["-n", &p.b, "addr", "add", "10.213.0.2/30", "dev", &veth_b])
+            && ip(&["-n", &p.a, "link", "set", &p.veth_a, "up"])
+            && ip(&["-n", &p.b, "link", "set", &veth_b, "up"])
+            && ip(&["-n", &p.a, "link", "set", "lo", "up"])
+            && ip(&["-n", &p.b, "link", "set", "lo", "up"]);
+        ok.then_some(p)
+    }
+
+    /// Cuts the link (every packet in or out of the plant side's veth dropped) or restores it.
+    /// Not `ip link set down`: a downed interface fails the sends, and Zenoh closes a UDP link
+    /// whose send fails (found: no recovery within 10 s); over TCP the retransmission backoff
+    /// delays the stream by up to the next retransmission after the link returns (0.4 s and
+    /// more after a 1 s cut, long enough for the blind failsafe to switch the motors off).
+    fn link(&self, up: bool) {
+        let v = &self.veth_a;
+        let rules = if up {
+            "delete table inet qccut".to_string()
+        } else {
+            format!(
+                "add table inet qccut; \
+                 add chain inet qccut o {{ type filter hook output priority 0 ; policy accept ; }}; \
+                 add rule inet qccut o oifname {v} drop; \
+                 add chain inet qccut i {{ type filter hook input priority 0 ; policy accept ; }}; \
+                 add rule inet qccut i iifname {v} drop"
+            )
+        };
+        let ok = Command::new("ip")
+            .args(["netns", "exec", &self.a, "nft", &rules])
+            .status()
+            .is_ok_and(|s| s.success());
+        assert!(ok, "nft: {rules}");
+    }
+
+    fn exec(&self, ns: &str, program: &Path) -> Command {
+        let mut c = Command::new("ip");
+        c.args(["netns", "exec", ns]).arg(program);
+        c
+    }
+}
+
+impl Drop for NetnsPair {
+    fn drop(&mut self) {
+        ip(&["netns", "del", &self.a]);
+        ip(&["netns", "del", &self.b]);
+    }
+}
+
+/// Kills a side still running when the test fails early.
+struct Side(Option<Child>);
+
+impl Drop for Side {
+    fn drop(&mut self) {
+        if let Some(c) = self.0.as_mut() {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+fn events(t: &Value) -> Vec<(f64, String)> {
+    t["events"]
+        .as_array()
+        .map(|a| {
+            a.iter()
+                .filter_map(|e| Some((e["t"].as_f64()?, e["what"].as_str()?.to_string())))
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
+#[test]
+fn a_one_second_link_cut_is_a_fault_both_sides_ride_out() {
+    let _g = serial();
+    // SAFETY: no preconditions.
+    if unsafe { libc::geteuid() } != 0 {
+        eprintln!("not root: network namespaces cannot be made here; not exercised");
+        return;
+    }
+    let Some(net) = NetnsPair::new() else {
+        panic!("root, yet the namespaces and veth pair could not be made (is iproute2 installed?)");
+    };
+    assert!(
+        Command::new("nft")
+            .arg("--version")
+            .output()
+            .is_ok_and(|o| o.status.success()),
+        "nft is missing: `apt-get install nftables` (.ci/run installs it)"
+    );
+    let (_tmp, dir) = common::scratch_dir();
+    let d = dir.as_path();
+    let base = short_scenario(d, 20.0);
+    // The plant hovers on a stale command (the default cuts the rotors: a 1 s cut would be a
+    // 5 m fall, not a test of the link).
+    let mut text_s = std::fs::read_to_string(&base).expect("scenario");
+    text_s += "\n[realtime.stale_command]\naction = \"hover\"\n";
+    let scen = d.join("cut.toml");
+    std::fs::write(&scen, text_s).expect("write");
+    let q = common::quadctl_bin();
+    let (plant, ctrl) = (d.join("plant"), d.join("ctrl"));
+
+    // UDP: a datagram lost is a gap, nothing waits to be retransmitted.
+    let endpoint = format!("udp/{ADDR_A}:7447");
+    let mut p = Side(Some(
+        net.exec(&net.a, &q)
+            .args(common::plant_side_args(&scen, &plant, &endpoint))
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("the plant side starts"),
+    ));
+    // The listener's up once the session offer is written (the bridge opens its session first).
+    let offer = plant.join("proc/session.offer.json");
+    let t = Instant::now();
+    while !offer.exists() {
+        assert!(t.elapsed() < Duration::from_secs(60), "no offer written");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    std::thread::sleep(Duration::from_millis(500));
+    let mut c = Side(Some(
+        net.exec(&net.b, &q)
+            .args(common::controller_side_args(&ctrl, &endpoint))
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("the controller side starts"),
+    ));
+    let joined = plant.join("proc/session.joined.json");
+    let t = Instant::now();
+    while !joined.exists() {
+        assert!(
+            t.elapsed() < Duration::from_secs(90),
+            "no controller joined"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let t0 = json(&joined)["start_ns_local"].as_u64().expect("t0");
+    let at = |ns: u64| (ns as f64 - t0 as f64) * 1e-9;
+    // Down at scenario time 7 s for 1 s (the same clock: no time namespace here), while the
+    // vehicle is still flying the x step of 5 s: the plant hovers it blind for that second.
+    let cut_at = t0 + 7_000_000_000;
+    while mono_ns() < cut_at {
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let down_before = mono_ns();
+    net.link(false);
+    let down_after = mono_ns();
+    std::thread::sleep(Duration::from_secs(1));
+    let up_before = mono_ns();
+    net.link(true);
+    let up_after = mono_ns();
+    let co =
+        c.0.take()
+            .expect("child")
+            .wait_with_output()
+            .expect("controller side ends");
+    let po =
+        p.0.take()
+            .expect("child")
+            .wait_with_output()
+            .expect("plant side ends");
+    assert!(co.status.success(), "controller side: {}", text(&co));
+    assert!(po.status.success(), "plant side: {}", text(&po));
+    let (cut0, cut1) = (at(down_before), at(down_after));
+    let (up0, up1) = (at(up_before), at(up_after));
+    eprintln!("link down {cut0:.3}..{cut1:.3} s, up {up0:.3}..{up1:.3} s (scenario time)");
+
+    // The controller: the IMU-stale failsafe (its input: sampled truth at 100 Hz, stale after
+    // 3 periods) a few periods after the cut, left once fresh samples come back.
+    let tc = json(&ctrl.join("timing.json"));
+    let ev = events(&tc);
+    let period = 0.01;
+    let entry = ev
+        .iter()
+        .find(|(_, w)| w.contains("imu_stale"))
+        .unwrap_or_else(|| panic!("no IMU-stale failsafe: {ev:?}"));
+    eprintln!("controller: {entry:?}");
+    assert!(
+        entry.0 >= cut0 - 2.0 * period && entry.0 <= cut1 + 5.0 * period,
+        "failsafe at {} s, cut at {cut0:.3}..{cut1:.3} s: {ev:?}",
+        entry.0
+    );
+    // The link back: fresh samples reach the controller again (its input age back under
+    // the 3-period limit), whether or not it could take the vehicle back.
+    let csv = std::fs::read_to_string(ctrl.join("timeseries.csv")).expect("timeseries");
+    let mut lines = csv.lines();
+    let head: Vec<&str> = lines.next().expect("header").split(',').collect();
+    let col = |n: &str| head.iter().position(|h| *h == n).expect(n);
+    let (ct, ca) = (col("t"), col("input_age_ms"));
+    let fresh_again = lines
+        .map(|l| l.split(',').collect::<Vec<_>>())
+        .filter_map(|r| Some((r[ct].parse::<f64>().ok()?, r[ca].parse::<f64>().ok()?)))
+        .find(|&(t, age)| t > up1 && age < 3.0 * period * 1e3)
+        .unwrap_or_else(|| panic!("no fresh input after the link returned at {up1:.3} s"));
+    eprintln!(
+        "controller: fresh input again at {:.3} s (age {:.3} ms)",
+        fresh_again.0, fresh_again.1
+    );
+    assert!(
+        fresh_again.0 <= up1 + 0.5,
+        "fresh input only at {:.3} s after the link returned at {up1:.3} s",
+        fresh_again.0
+    );
+    // The vehicle back in the envelope the law can take it from: the failsafe is left.
+    let exit = ev
+        .iter()
+        .find(|(t, w)| *t > entry.0 && w.contains("failsafe 0"))
+        .unwrap_or_else(|| panic!("the failsafe was never left: {ev:?}"));
+    assert!(
+        exit.0 >= up0,
+        "left at {} s before the link returned: {ev:?}",
+        exit.0
+    );
+    eprintln!("controller: {exit:?}");
+    let rc = json(&ctrl.join("proc/rt-controller.0.report.json"));
+    assert_eq!(rc["extra"]["failsafe_active_at_end"], false, "{rc:#}");
+    assert_eq!(rc["extra"]["task"]["entries_imu_stale"], 1, "{rc:#}");
+
+    // The plant: one stale-command event, 50 ms after the cut, none after.
+    let rp = json(&plant.join("proc/plant-sim.0.report.json"));
+    let x = &rp["extra"];
+    eprintln!(
+        "plant: stale events {}, first at {} s, {} stale steps",
+        x["stale_events"], x["first_stale_at_s"], x["stale_cycles"]
+    );
+    assert_eq!(x["stale_events"], 1, "{x:#}");
+    let first = x["first_stale_at_s"].as_f64().expect("a stale time");
+    let after = x["stale_command_ms"].as_f64().expect("limit") * 1e-3;
+    assert!(
+        first >= cut0 && first <= cut1 + after + 5.0 * period,
+        "stale at {first} s, cut at {cut0:.3}..{cut1:.3} s"
+    );
+    let stale_s = x["stale_cycles"].as_f64().expect("steps") * 1e-3;
+    assert!(
+        stale_s <= up1 - cut0 + 0.5,
+        "stale for {stale_s} s after a 1 s cut"
+    );
+
+    // No divergence: both records within 1 m of the reference throughout (the soak's bound).
+    for side in [&plant, &ctrl] {
+        let s = json(&side.join("summary.json"));
+        for axis in ["x", "y", "z"] {
+            let m = s["adrc"][axis]["max_abs_error"].as_f64().expect("max");
+            eprintln!("{}: {axis} max error {m:.3} m", side.display());
+            assert!(m < 1.0, "{axis}: max error {m} m on {}", side.display());
+        }
+    }
+
+    // What the outage cost, counted: every truth frame sent during the cut was either dropped
+    // by the link (a gap) or came late and was expired.
+    let rb = json(&ctrl.join("proc/bridge.0.report.json"));
+    let truth = &rb["received"]["truth"];
+    let (gaps, expired) = (
+        truth["gaps"].as_u64().unwrap_or(0),
+        truth["expired"].as_u64().unwrap_or(0),
+    );
+    eprintln!(
+        "controller side, truth: {gaps} gaps, {expired} expired, longest accepted transit {} ns, longest seen {} ns",
+        truth["max_transit_ns"], truth["max_transit_seen_ns"]
+    );
+    assert!(
+        gaps + expired >= 500,
+        "a 1 s cut at 1 kHz cost only {gaps} + {expired}: {rb:#}"
+    );
+}
