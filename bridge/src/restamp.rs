@@ -65,19 +65,14 @@ impl Restamp for CycleRecord {
     }
 }
 
-/// `s − offset`, rounded, saturating at the clock's ends: the map of a peer stamp onto the
-/// local clock for a peer clock `offset_ns` ahead of this one.
+/// `s − offset` with the offset rounded to the ns, in integers (a stamp past 2^53 ns, 104
+/// days of uptime, would lose its last ns in a double), saturating at the clock's ends and
+/// never 0 (which means none): the map of a peer stamp onto the local clock for a peer clock
+/// `offset_ns` ahead of this one.
 pub fn peer_to_local(offset_ns: f64) -> impl Fn(u64) -> u64 {
-    move |s| {
-        let v = (s as f64 - offset_ns).round();
-        if v <= 1.0 {
-            1
-        } else if v >= u64::MAX as f64 {
-            u64::MAX
-        } else {
-            v as u64
-        }
-    }
+    // In i128, where every u64 stamp and any offset a double can hold (`as` saturates) fit.
+    let off = offset_ns.round() as i128;
+    move |s| (s as i128 - off).clamp(1, u64::MAX as i128) as u64
 }
 
 #[cfg(test)]
@@ -139,5 +134,9 @@ mod tests {
         let behind = peer_to_local(-2.4);
         assert_eq!(behind(10), 12);
         assert_eq!(peer_to_local(-1e30)(5), u64::MAX);
+        assert_eq!(peer_to_local(1e30)(5), 1);
+        // Exact past 2^53 ns.
+        let big = (1u64 << 60) + 1;
+        assert_eq!(peer_to_local(1.0)(big), 1u64 << 60);
     }
 }

@@ -129,9 +129,9 @@ pub fn ping_once(
         s.unanswered += 1;
     }
     if let Some(e) = sync.estimate() {
-        let (lo, hi) = (e.offset_ns, e.offset_ns);
-        s.offset_min_ns = Some(s.offset_min_ns.map_or(lo, |m| m.min(lo)));
-        s.offset_max_ns = Some(s.offset_max_ns.map_or(hi, |m| m.max(hi)));
+        let o = e.offset_ns;
+        s.offset_min_ns = Some(s.offset_min_ns.map_or(o, |m| m.min(o)));
+        s.offset_max_ns = Some(s.offset_max_ns.map_or(o, |m| m.max(o)));
         s.uncertainty_max_ns = Some(
             s.uncertainty_max_ns
                 .map_or(e.uncertainty_ns, |m| m.max(e.uncertainty_ns)),

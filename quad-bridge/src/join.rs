@@ -6,13 +6,14 @@
 
 use crate::clock::{self, SharedClock};
 use anyhow::{bail, Context, Result};
+use bridge::clock_sync::ClockSync;
 use bridge::key::VehicleId;
 use bridge::role::Role;
 use bridge::session::{session_key, Joined, SessionOffer, JOINED_FILE};
 use rt_runtime::now_ns;
-use rt_runtime::process::StopFlag;
+use rt_runtime::process::{write_json, StopFlag};
 use std::path::Path;
-use std::sync::{Arc, Mutex};
+use std::sync::Mutex;
 use std::time::{Duration, Instant};
 use zenoh::query::{ConsolidationMode, QueryTarget};
 use zenoh::Wait;
@@ -22,19 +23,15 @@ use zenoh::Wait;
 const JOIN_EXCHANGES: usize = 24;
 const JOIN_MAX_EXCHANGES: usize = 300;
 /// t0 is mapped once the offset is known this well (ns). The controller's cycle boundaries are
-/// t0 + k·period on its clock: an error in t0 moves every sample's arrival against its
-/// deadline by as much (a first UDP estimate 2.3 ms off left 0.8 ms of a 3.1 ms margin, and a
-/// quarter of the cycles ran without their sample).
+/// t0 + k·period on its clock, so an error in t0 moves every sample against its instant by as
+/// much; the controller takes a sample within 250 µs of its instant as that instant's
+/// (`rt_controller::task`), and the offset keeps wandering by tens of µs after the join.
 const JOIN_MAX_UNCERTAINTY_NS: f64 = 250_000.0;
 
+/// `proc/session.joined.json`, renamed into place (the supervisor polls for it).
 fn write_joined(run_dir: &Path, j: &Joined) -> Result<()> {
-    let dir = run_dir.join("proc");
-    std::fs::create_dir_all(&dir).context("proc/")?;
-    let tmp = dir.join(format!("{JOINED_FILE}.tmp"));
-    std::fs::write(&tmp, serde_json::to_vec_pretty(j)?)
-        .with_context(|| format!("{}", tmp.display()))?;
-    std::fs::rename(&tmp, dir.join(JOINED_FILE)).context("renaming the session file")?;
-    Ok(())
+    let path = run_dir.join("proc").join(JOINED_FILE);
+    write_json(&path, j).with_context(|| format!("{}", path.display()))
 }
 
 /// Hosts `offer`: answers `quad/<vehicle>/session`; the first ask fixes t0 at `margin` ahead
@@ -46,14 +43,14 @@ pub fn host(
     margin: Duration,
     run_dir: &Path,
 ) -> Result<zenoh::query::Queryable<()>> {
-    let fixed: Arc<Mutex<Option<u64>>> = Arc::new(Mutex::new(None));
+    // t0 once fixed (the callback runs on Zenoh's threads).
+    let fixed: Mutex<Option<u64>> = Mutex::new(None);
     let run_dir = run_dir.to_path_buf();
-    let f = fixed;
     let q = session
         .declare_queryable(session_key(vehicle))
         .callback(move |query| {
             let start = {
-                let mut g = f.lock().unwrap_or_else(|e| e.into_inner());
+                let mut g = fixed.lock().unwrap_or_else(|e| e.into_inner());
                 match *g {
                     Some(s) => s,
                     None => {
@@ -90,13 +87,15 @@ pub fn host(
 }
 
 /// Asks for the vehicle's session until an offer comes (or `timeout`, or the stop), measures
-/// the offset, and writes the session file with t0 on this host's clock.
+/// the offset into `sync` (which the bridge's pinger then carries on), and writes the session
+/// file with t0 on this host's clock.
 pub fn join(
     session: &zenoh::Session,
     vehicle: &VehicleId,
     timeout: Duration,
     run_dir: &Path,
     stop: &StopFlag,
+    sync: &mut ClockSync,
     state: &SharedClock,
 ) -> Result<Joined> {
     let started = Instant::now();
@@ -142,12 +141,11 @@ pub fn join(
         }
     };
     let key = clock::peer_key(vehicle, Role::Controller);
-    let mut sync = clock::new_sync();
     for i in 0..JOIN_MAX_EXCHANGES {
         if stop.is_set() {
             bail!("stopped while measuring the clock offset");
         }
-        clock::ping_once(session, &key, offer.run_id, &mut sync, state);
+        clock::ping_once(session, &key, offer.run_id, sync, state);
         let good = sync
             .estimate()
             .is_some_and(|e| e.uncertainty_ns <= JOIN_MAX_UNCERTAINTY_NS);

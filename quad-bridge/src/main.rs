@@ -176,10 +176,18 @@ fn run(a: Args) -> Result<()> {
             a.join_timeout_s
         );
     }
+    if !(a.max_transit_ms.is_finite() && a.max_transit_ms > 0.0 && a.max_transit_ms <= 10_000.0) {
+        anyhow::bail!(
+            "--max-transit-ms = {}: out of range (allowed: 0 < ms <= 10000)",
+            a.max_transit_ms
+        );
+    }
     let session = zenoh::open(config(&listen, &connect)?)
         .wait()
         .map_err(|e| anyhow::anyhow!("opening the zenoh session: {e}"))?;
     let clock_state = clock::SharedClock::default();
+    // The join's exchanges are the pinger's first.
+    let mut sync = clock::new_sync();
     let mut joined = None;
     let mut _host = None;
     let run_id = if let Some(path) = &a.host_session {
@@ -212,6 +220,7 @@ fn run(a: Args) -> Result<()> {
             Duration::from_secs_f64(a.join_timeout_s),
             &a.child.run_dir,
             &stop,
+            &mut sync,
             &clock_state,
         )?;
         let id = j.offer.run_id;
@@ -232,18 +241,12 @@ fn run(a: Args) -> Result<()> {
         );
         std::thread::Builder::new()
             .name("bridge-clock".into())
-            .spawn(move || clock::ping_loop(session, key, run_id, clock::new_sync(), state, stop))
+            .spawn(move || clock::ping_loop(session, key, run_id, sync, state, stop))
             .context("the clock thread")?
     };
 
     // Incoming: the other side's topics, checked, into newest-sample-wins slots; the
     // publisher thread puts them on this host's services.
-    if !(a.max_transit_ms.is_finite() && a.max_transit_ms > 0.0 && a.max_transit_ms <= 10_000.0) {
-        anyhow::bail!(
-            "--max-transit-ms = {}: out of range (allowed: 0 < ms <= 10000)",
-            a.max_transit_ms
-        );
-    }
     let incoming = Arc::new(Incoming::new(
         role.receives(),
         clock_state.clone(),
@@ -343,13 +346,9 @@ fn run(a: Args) -> Result<()> {
         session: joined,
     };
     let _ = session.close().wait();
-    let path = a
-        .child
-        .run_dir
-        .join("proc")
-        .join(format!("bridge.{}.report.json", a.child.instance));
-    std::fs::create_dir_all(a.child.run_dir.join("proc")).context("proc/")?;
-    std::fs::write(&path, serde_json::to_vec_pretty(&report)?)
+    // proc/bridge.<instance>.report.json, renamed into place as every process's report.
+    let path = a.child.report_path("bridge", "report");
+    rt_runtime::process::write_json(&path, &report)
         .with_context(|| format!("{}", path.display()))?;
     Ok(())
 }

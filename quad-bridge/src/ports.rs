@@ -103,6 +103,17 @@ impl Incoming {
         }
     }
 
+    /// The offset (peer − this clock, ns) incoming stamps are mapped with now: 0 on one clock,
+    /// None across hosts until the first estimate.
+    fn offset_now(&self) -> Option<f64> {
+        if self.same_clock {
+            return Some(0.0);
+        }
+        clock::lock(&self.clock)
+            .estimate
+            .map(|e| e.offset_at(rt_runtime::now_ns()))
+    }
+
     pub fn wants(&self, topic: Topic) -> bool {
         self.topics.contains(&topic)
     }
@@ -127,13 +138,8 @@ impl Incoming {
                 })
             }
         });
-        let offset = if self.same_clock {
-            0.0
-        } else {
-            clock::lock(&self.clock)
-                .estimate
-                .map_or(0.0, |e| e.offset_at(rt_runtime::now_ns()))
-        };
+        // Before the first estimate the transit is the raw stamp difference.
+        let offset = self.offset_now().unwrap_or(0.0);
         let mut counts = self.counts();
         let c = counts.entry(topic).or_default();
         match checked {
@@ -288,14 +294,9 @@ pub fn publish_incoming(
         // woken by the IMU must find the fix there, as on one host.
         // One offset for the pass; none known yet across hosts: the frames cannot be judged
         // on this clock and are dropped (counted).
-        let offset = if incoming.same_clock {
-            Some(None)
-        } else {
-            clock::lock(&incoming.clock)
-                .estimate
-                .map(|e| Some(e.offset_at(rt_runtime::now_ns())))
-        };
-        let map = offset.flatten().map(peer_to_local);
+        let offset = incoming.offset_now();
+        // One clock: the stamps cross as they are.
+        let map = offset.filter(|_| !incoming.same_clock).map(peer_to_local);
         for (i, port) in ports.iter_mut().enumerate() {
             let mut c = TopicCounts::default();
             while let Some(bytes) = incoming.slots[i].take() {

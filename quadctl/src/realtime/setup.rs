@@ -122,14 +122,13 @@ pub fn create_root(base: &Path, owner: &Owner) -> Result<PathBuf> {
         .mode(0o700)
         .create(&root)
         .with_context(|| format!("cannot create ipc root {}", root.display()))?;
-    std::fs::write(root.join(OWNER_FILE), serde_json::to_vec(owner)?)
-        .with_context(|| format!("cannot write {}", root.join(OWNER_FILE).display()))?;
+    write_owner(&root, owner)?;
     Ok(root)
 }
 
-/// Rewrites the owner of an existing root (a joining side learns its run id after the root
-/// exists).
-pub fn rewrite_owner(root: &Path, owner: &Owner) -> Result<()> {
+/// Records (or rewrites: a joining side learns its run id after the root exists) the owner
+/// of a root, renamed into place so a cleaner never reads half a file.
+pub fn write_owner(root: &Path, owner: &Owner) -> Result<()> {
     let tmp = root.join(format!("{OWNER_FILE}.tmp"));
     std::fs::write(&tmp, serde_json::to_vec(owner)?)
         .with_context(|| format!("cannot write {}", tmp.display()))?;

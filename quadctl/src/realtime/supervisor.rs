@@ -127,6 +127,14 @@ impl ChildProc {
         Some(st)
     }
 
+    /// SIGTERM, then waits for the exit (for a child nothing else reaps yet).
+    fn terminate(&mut self) {
+        self.signal(libc::SIGTERM);
+        if let Some(mut c) = self.child.take() {
+            let _ = c.wait();
+        }
+    }
+
     fn signal(&self, sig: i32) {
         if let Some(pid) = self.pid() {
             // SAFETY: kill with a pid of our own child and a valid signal.
@@ -307,7 +315,7 @@ fn start_split(
 ) -> Result<(RunOptions, RunEnv, SplitStart)> {
     let (out, started) = (ctx.out, ctx.started);
     use bridge::role::Role as Side;
-    use bridge::session::{Joined, SessionOffer, JOINED_FILE, OFFER_FILE};
+    use bridge::session::{SessionOffer, OFFER_FILE};
     let proc_dir = out.join("proc");
     let mut args = child_common(&env, out, 1, &out.join("scenario.toml"));
     args.extend(["--role".into(), sp.role.name().into()]);
@@ -361,6 +369,28 @@ fn start_split(
         setup_priority: None,
     };
     bridge.spawn(started)?;
+    match agree(opts, sp, env, ctx, &mut bridge) {
+        Ok((eff, env, start_ns)) => Ok((eff, env, SplitStart { bridge, start_ns })),
+        Err(e) => {
+            // Nothing supervises the bridge yet: it goes with the failed start.
+            bridge.terminate();
+            Err(e)
+        }
+    }
+}
+
+/// Waits for the bridge's word that the sides agreed, and derives this side's options and
+/// environment from it; returns them with t0 on this clock.
+fn agree(
+    opts: &RunOptions,
+    sp: &super::Split,
+    env: RunEnv,
+    ctx: &Ctx,
+    bridge: &mut ChildProc,
+) -> Result<(RunOptions, RunEnv, u64)> {
+    use bridge::role::Role as Side;
+    use bridge::session::{Joined, JOINED_FILE};
+    let proc_dir = ctx.out.join("proc");
     let what = match sp.role {
         Side::Plant => "a controller side to join",
         Side::Controller => "the plant side's session",
@@ -372,15 +402,9 @@ fn start_split(
             break serde_json::from_slice(&b).context("the bridge's session file")?;
         }
         let sig = ctx.signal.load(Ordering::Relaxed);
-        let gone = bridge.poll_exit(started);
+        let gone = bridge.poll_exit(ctx.started);
         if sig != 0 || gone.is_some() || now_ns() > deadline {
             let tail = bridge.log_tail();
-            if gone.is_none() {
-                bridge.signal(libc::SIGTERM);
-                if let Some(mut c) = bridge.child.take() {
-                    let _ = c.wait();
-                }
-            }
             match (sig, gone) {
                 (s, _) if s != 0 => bail!("stopped by signal {s} while waiting for {what}"),
                 (_, Some(st)) => bail!(
@@ -397,7 +421,6 @@ fn start_split(
     };
     let now = now_ns();
     if joined.start_ns_local < now + JOIN_MIN_LEAD_NS {
-        bridge.signal(libc::SIGTERM);
         bail!(
             "joined run 0x{:016x} too late: its t0 is {:.2} s away on this host (at least {:.1} s needed to start the processes)",
             joined.offer.run_id,
@@ -413,9 +436,7 @@ fn start_split(
             let mut sc: scenario::Scenario = toml::from_str(&o.scenario_toml)
                 .context("the plant side's scenario (are both sides the same quadctl version?)")?;
             sc.realtime = opts.scenario.realtime.clone();
-            eff.controller = control_core::controller::ControllerKind::ALL
-                .into_iter()
-                .find(|k| k.name() == o.controller_kind)
+            eff.controller = control_core::controller::ControllerKind::parse(&o.controller_kind)
                 .ok_or_else(|| anyhow!("the plant side asks for control law {:?}, which this quadctl does not know", o.controller_kind))?;
             // The controller's configuration derived here must be the one the plant side
             // derived: anything else is two versions of quadctl.
@@ -426,11 +447,10 @@ fn start_split(
             let theirs: Value = serde_json::from_str(&o.controller_json)
                 .context("the plant side's controller configuration")?;
             if mine != theirs {
-                bridge.signal(libc::SIGTERM);
                 bail!("the controller configuration derived here differs from the plant side's: the two hosts run different versions of quadctl");
             }
             eff.scenario = sc;
-            setup::rewrite_owner(
+            setup::write_owner(
                 env.root(),
                 &Owner {
                     pid: std::process::id() as i32,
@@ -448,14 +468,7 @@ fn start_split(
         joined.offset_ns * 1e-3,
         joined.uncertainty_ns * 1e-3
     );
-    Ok((
-        eff,
-        env,
-        SplitStart {
-            bridge,
-            start_ns: joined.start_ns_local,
-        },
-    ))
+    Ok((eff, env, joined.start_ns_local))
 }
 
 /// What every part of a run's supervision shares: where the binaries are, the run directory,
