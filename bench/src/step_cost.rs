@@ -130,6 +130,7 @@ fn pass(
             let cmd = ctrl.step(&ControlInput {
                 measurement: out.measurement,
                 setpoint,
+                sampled: true,
             });
             let cost = pending_ns + now_ns().saturating_sub(a);
             pending_ns = 0;

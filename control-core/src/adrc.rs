@@ -177,6 +177,7 @@ impl Controller for AdrcController {
 
     fn step(&mut self, input: &ControlInput) -> ControlOutput {
         let m = &input.measurement;
+        let sampled = input.sampled;
         let mut y = OutputDerivatives {
             position: [[0.0; 4]; 3],
             yaw: [0.0; 2],
@@ -185,14 +186,22 @@ impl Controller for AdrcController {
         match &mut self.position {
             PositionEsos::Paper(e) => {
                 for i in 0..3 {
-                    let z = e[i].correct(m.position[i]);
+                    let z = if sampled {
+                        e[i].correct(m.position[i])
+                    } else {
+                        e[i].coast()
+                    };
                     y.position[i] = [z[0], z[1], z[2], z[3]];
                     b_hat[i] = z[4];
                 }
             }
             PositionEsos::Accel(e) => {
                 for i in 0..3 {
-                    let z = e[i].correct(m.acceleration[i]);
+                    let z = if sampled {
+                        e[i].correct(m.acceleration[i])
+                    } else {
+                        e[i].coast()
+                    };
                     y.position[i] = [m.position[i], m.velocity[i], z[0], z[1]];
                     b_hat[i] = z[2];
                 }
@@ -201,7 +210,11 @@ impl Controller for AdrcController {
         // The yaw ESO runs on an unwrapped angle: measure relative to its own estimate.
         let z1 = self.yaw_eso.estimate()[0];
         let psi = z1 + wrap_angle(m.euler[2] - z1);
-        let z = self.yaw_eso.correct(psi);
+        let z = if sampled {
+            self.yaw_eso.correct(psi)
+        } else {
+            self.yaw_eso.coast()
+        };
         y.yaw = [z[0], z[1]];
         b_hat[3] = z[2];
         let out = self.core.apply(&y, &b_hat, &m.euler, &input.setpoint);

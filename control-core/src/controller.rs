@@ -31,6 +31,11 @@ pub struct ControlInput {
     pub measurement: Measurement,
     /// Raw set-point (x_d, y_d, z_d, ψ_d), before the differentiators.
     pub setpoint: Vector4<f64>,
+    /// The measurement was taken at this step's instant. False when none came for it (a
+    /// sample lost or late on a link) and the last one is held: observers then predict without
+    /// correcting, since a held sample read as new tells a high-gain observer the vehicle
+    /// stopped for a period (seen: ADRC's b̂ at 2·10⁵ and 582 N commanded after one lost sample).
+    pub sampled: bool,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -153,6 +153,12 @@ impl<const N: usize> LinearEso<N> {
         &self.z
     }
 
+    /// No output sample this step: the estimate is the prediction, uncorrected.
+    pub fn coast(&mut self) -> &SVector<f64, N> {
+        self.z = self.zp;
+        &self.z
+    }
+
     /// Time update with the input v_k = (Δ(x_k) τ_k)_i applied over the coming period.
     pub fn predict(&mut self, v: f64) {
         self.zp = self.phi * self.z + self.gamma * v;
@@ -273,5 +279,41 @@ mod tests {
             x[4] = b;
         }
         assert!((eso.estimate()[4] - 3.0).abs() < 1e-6);
+    }
+
+    /// The output moving at 1 m/s, no disturbance, one sample lost at step 100: the greatest
+    /// |b̂| over the next 50 steps when the lost step (a) re-reads the last sample as new,
+    /// (b) coasts on the prediction.
+    fn b_after_a_lost_sample(coast: bool) -> f64 {
+        let mut eso = LinearEso::<5>::new(&paper_position_poles(), 0.01).unwrap();
+        let y = |k: usize| k as f64 * 0.01;
+        eso.reset_with(&[0.0, 1.0]);
+        let mut worst: f64 = 0.0;
+        for k in 0..150 {
+            if k == 100 {
+                if coast {
+                    eso.coast();
+                } else {
+                    eso.correct(y(k - 1));
+                }
+            } else {
+                eso.correct(y(k));
+            }
+            if k >= 100 {
+                worst = worst.max(eso.estimate()[4].abs());
+            }
+            eso.predict(0.0);
+        }
+        worst
+    }
+
+    #[test]
+    fn a_lost_sample_coasts_instead_of_kicking_the_disturbance_estimate() {
+        let (held, coasted) = (b_after_a_lost_sample(false), b_after_a_lost_sample(true));
+        eprintln!("max abs b-hat after the lost sample: held {held:.1}, coasted {coasted:.2e}");
+        // A 1 cm step the vehicle never made, through the paper's fast observer: b̂ in the
+        // hundreds of m/s⁴ (an ADRC commanded 582 N after one lost sample over a link).
+        assert!(held > 100.0, "held sample: b̂ up to {held}");
+        assert!(coasted < 1e-6, "coasted: b̂ up to {coasted}");
     }
 }

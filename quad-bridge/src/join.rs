@@ -19,7 +19,8 @@ use zenoh::query::{ConsolidationMode, QueryTarget};
 use zenoh::Wait;
 
 /// Exchanges measured before t0 is mapped, at 10 ms spacing: at least the first number, then
-/// on until the offset's bound is within [`JOIN_MAX_UNCERTAINTY_NS`], at most the second.
+/// on until the offset's bound is within [`JOIN_MAX_UNCERTAINTY_NS`], at most the second and never
+/// past [`JOIN_LEAVE_BEFORE_T0_NS`] before t0.
 const JOIN_EXCHANGES: usize = 24;
 const JOIN_MAX_EXCHANGES: usize = 300;
 /// t0 is mapped once the offset is known this well (ns). The controller's cycle boundaries are
@@ -27,11 +28,21 @@ const JOIN_MAX_EXCHANGES: usize = 300;
 /// much; the controller takes a sample within 250 µs of its instant as that instant's
 /// (`rt_controller::task`), and the offset keeps wandering by tens of µs after the join.
 const JOIN_MAX_UNCERTAINTY_NS: f64 = 250_000.0;
+/// The measuring stops, whatever the bound, once t0 is this close (ns): the joining side's
+/// supervisor still has to start its processes. On a slow link (a 4 ms round trip bounds the
+/// offset to ±2 ms at best) the bound is never reached, and lost pings wait out their timeout.
+const JOIN_LEAVE_BEFORE_T0_NS: u64 = 1_500_000_000;
 
 /// `proc/session.joined.json`, renamed into place (the supervisor polls for it).
 fn write_joined(run_dir: &Path, j: &Joined) -> Result<()> {
     let path = run_dir.join("proc").join(JOINED_FILE);
     write_json(&path, j).with_context(|| format!("{}", path.display()))
+}
+
+/// The join this run directory has (written by either side's bridge).
+pub fn read_joined(run_dir: &Path) -> Option<Joined> {
+    let bytes = std::fs::read(run_dir.join("proc").join(JOINED_FILE)).ok()?;
+    serde_json::from_slice(&bytes).ok()
 }
 
 /// Hosts `offer`: answers `quad/<vehicle>/session`; the first ask fixes t0 at `margin` ahead
@@ -140,6 +151,16 @@ pub fn join(
             ),
         }
     };
+    // A restarted bridge rejoining a run it joined before keeps that join: the controller's
+    // instants were mapped with its offset, and the stamps must stay mapped with it.
+    if let Some(prev) = read_joined(run_dir).filter(|p| p.offer.run_id == offer.run_id) {
+        eprintln!(
+            "quad-bridge: rejoined run 0x{:016x}; stamps stay mapped with the first join's offset ({:.1} µs)",
+            offer.run_id,
+            prev.offset_ns * 1e-3
+        );
+        return Ok(prev);
+    }
     let key = clock::peer_key(vehicle, Role::Controller);
     for i in 0..JOIN_MAX_EXCHANGES {
         if stop.is_set() {
@@ -152,6 +173,13 @@ pub fn join(
         if i + 1 >= JOIN_EXCHANGES && good {
             break;
         }
+        let t0_near = sync.estimate().is_some_and(|e| {
+            let t0 = (offer.start_ns as f64 - e.offset_ns).max(0.0) as u64;
+            t0.saturating_sub(now_ns()) < JOIN_LEAVE_BEFORE_T0_NS
+        });
+        if t0_near {
+            break;
+        }
         std::thread::sleep(Duration::from_millis(10));
     }
     let Some(e) = sync.estimate() else {
@@ -162,8 +190,9 @@ pub fn join(
     };
     if e.uncertainty_ns > JOIN_MAX_UNCERTAINTY_NS {
         eprintln!(
-            "quad-bridge: warning: t0 mapped with an offset known only to ±{:.0} µs after {JOIN_MAX_EXCHANGES} exchanges (wanted ±{:.0} µs): a slow or congested link",
+            "quad-bridge: warning: t0 mapped with an offset known only to ±{:.0} µs after {} exchanges (wanted ±{:.0} µs): a slow or congested link",
             e.uncertainty_ns * 1e-3,
+            clock::lock(state).pings,
             JOIN_MAX_UNCERTAINTY_NS * 1e-3
         );
     }

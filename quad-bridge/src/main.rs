@@ -124,6 +124,9 @@ struct Report {
     connect: Vec<String>,
     sent: BTreeMap<&'static str, TopicCounts>,
     received: BTreeMap<&'static str, TopicCounts>,
+    /// One-way transit of the accepted incoming frames per topic (the sending bridge's relay
+    /// stamp, mapped onto this clock, to arrival): the link's delay as this side saw it.
+    received_transit: BTreeMap<&'static str, rt_runtime::HistogramSummary>,
     /// Frames whose key names another vehicle or no topic of ours.
     foreign_keys: u64,
     /// Stamps relayed unmapped (`--same-clock`).
@@ -251,6 +254,12 @@ fn run(a: Args) -> Result<()> {
         role.receives(),
         clock_state.clone(),
         a.same_clock,
+        // The joining side maps with the offset its t0 was mapped with: its cycle instants
+        // are t0 + k·period on this clock, so the plant's stamps then land on them to the ns,
+        // as on one host. The live estimate wanders by tens of µs (hundreds on a congested
+        // link: 0.2 ms seen at 2 ± 1 ms delay), and a sample more than 250 µs off its instant
+        // is not that instant's. What the clocks drift apart since is reported (`clock`).
+        joined.as_ref().map(|j| j.offset_ns),
         (a.max_transit_ms * 1e6) as i64,
     ));
     let (ready_tx, ready_rx) = std::sync::mpsc::sync_channel(1);
@@ -329,7 +338,8 @@ fn run(a: Args) -> Result<()> {
     drop(sub);
     let _ = pinger.join();
     if joined.is_none() {
-        joined = read_joined(&a.child.run_dir);
+        // The session file the hosting side wrote (if a join came).
+        joined = join::read_joined(&a.child.run_dir);
     }
     let report = Report {
         role: role.name(),
@@ -340,6 +350,7 @@ fn run(a: Args) -> Result<()> {
         connect: connect.iter().map(|e| e.to_string()).collect(),
         sent: outgoing.counts(),
         received: in_counts,
+        received_transit: incoming.transit(),
         foreign_keys: *foreign.lock().unwrap_or_else(|e| e.into_inner()),
         same_clock: a.same_clock,
         clock: clock::lock(&clock_state).clone(),
@@ -351,10 +362,4 @@ fn run(a: Args) -> Result<()> {
     rt_runtime::process::write_json(&path, &report)
         .with_context(|| format!("{}", path.display()))?;
     Ok(())
-}
-
-/// The session file the hosting side wrote (if a join came).
-fn read_joined(run_dir: &std::path::Path) -> Option<bridge::session::Joined> {
-    let p = run_dir.join("proc").join(bridge::session::JOINED_FILE);
-    serde_json::from_slice(&std::fs::read(p).ok()?).ok()
 }

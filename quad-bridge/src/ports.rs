@@ -7,6 +7,7 @@ use anyhow::{Context, Result};
 use bridge::frame::{self, FrameError, Refusals};
 use bridge::latest::Latest;
 use bridge::restamp::{peer_to_local, Restamp};
+use hdrhistogram::Histogram;
 use msgs::iceoryx2::node::Node;
 use msgs::iceoryx2::port::notifier::Notifier;
 use msgs::iceoryx2::port::publisher::Publisher;
@@ -17,6 +18,7 @@ use msgs::{
     StateMeasurement, Topic, Transport, TruthState,
 };
 use rt_runtime::process::StopFlag;
+use rt_runtime::HistogramSummary;
 use serde::Serialize;
 use std::collections::{BTreeMap, HashMap};
 use std::sync::mpsc::{sync_channel, Receiver, SyncSender};
@@ -73,8 +75,20 @@ pub struct Incoming {
     clock: SharedClock,
     /// Both sides read one clock (one host): stamps cross unmapped.
     same_clock: bool,
+    /// Stamps are mapped with this offset (peer − this clock, ns), not the live estimate: the
+    /// joining side's, the one its t0 was mapped with (see [`Incoming::new`]).
+    fixed_offset_ns: Option<f64>,
     /// A frame longer than this on the way is dropped (ns).
     max_transit_ns: i64,
+    /// Transit of every accepted frame per topic (relay stamp to arrival, ns; a negative
+    /// one, the clock estimate's error, as 0).
+    transit: Mutex<HashMap<Topic, Histogram<u64>>>,
+}
+
+/// 1 µs .. 60 s, 3 significant figures: a link's transit from loopback to a stalled VM.
+fn transit_histogram() -> Histogram<u64> {
+    // Constant bounds, valid (low >= 1, high >= 2 low, sigfig <= 5): no input reaches this.
+    Histogram::new_with_bounds(1_000, 60_000_000_000, 3).expect("valid constant bounds")
 }
 
 impl Incoming {
@@ -82,6 +96,7 @@ impl Incoming {
         topics: impl Iterator<Item = Topic>,
         clock: SharedClock,
         same_clock: bool,
+        fixed_offset_ns: Option<f64>,
         max_transit_ns: i64,
     ) -> Self {
         let topics: Vec<Topic> = topics.collect();
@@ -94,13 +109,29 @@ impl Incoming {
                     .map(|t| (*t, TopicCounts::default()))
                     .collect(),
             ),
+            transit: Mutex::new(topics.iter().map(|t| (*t, transit_histogram())).collect()),
             topics,
             wake,
             woken: Mutex::new(Some(woken)),
             clock,
             same_clock,
+            fixed_offset_ns,
             max_transit_ns,
         }
+    }
+
+    /// The transit of the accepted frames, per topic.
+    pub fn transit(&self) -> BTreeMap<&'static str, HistogramSummary> {
+        let h = self.transit.lock().unwrap_or_else(|e| e.into_inner());
+        self.topics
+            .iter()
+            .map(|t| {
+                (
+                    t.suffix(),
+                    h.get(t).map(HistogramSummary::of).unwrap_or_default(),
+                )
+            })
+            .collect()
     }
 
     /// The offset (peer − this clock, ns) incoming stamps are mapped with now: 0 on one clock,
@@ -108,6 +139,9 @@ impl Incoming {
     fn offset_now(&self) -> Option<f64> {
         if self.same_clock {
             return Some(0.0);
+        }
+        if let Some(o) = self.fixed_offset_ns {
+            return Some(o);
         }
         clock::lock(&self.clock)
             .estimate
@@ -162,6 +196,15 @@ impl Incoming {
                     return;
                 }
                 c.max_transit_ns = c.max_transit_ns.max(transit);
+                drop(counts);
+                if let Some(h) = self
+                    .transit
+                    .lock()
+                    .unwrap_or_else(|e| e.into_inner())
+                    .get_mut(&topic)
+                {
+                    h.saturating_record(transit.max(0) as u64);
+                }
                 self.slots[i].put(bytes.to_vec());
                 // Full: the publisher is already due to wake.
                 let _ = self.wake.try_send(());
@@ -204,6 +247,11 @@ impl<M: Message + bytemuck::Pod + Restamp> LocalPublish for Pub<M> {
                 if let Some(map) = map {
                     m.restamp(map);
                 }
+                // Published on this host now: a data-triggered reader's lateness (and its
+                // deadline) is its own wake-up after the sample reached its bus, as with a
+                // local publisher; the link's transit is the bridge's to report. The stamp
+                // (the instant the sample describes) is the sender's, mapped.
+                m.header_mut().publish_ns = rt_runtime::now_ns();
                 if self.port.send_copy(m).is_ok() {
                     c.published += 1;
                     return self.notify.is_some();

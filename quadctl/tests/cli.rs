@@ -483,6 +483,17 @@ fn bad_split_run_flags_are_refused_before_anything_starts() {
                 "--role",
                 "controller",
                 "--connect",
+                "udp/127.0.0.1:7447",
+                "--imu-grace-us",
+                "1000000",
+            ],
+            vec!["--imu-grace-us", "1000000", "0..1000000"],
+        ),
+        (
+            vec![
+                "--role",
+                "controller",
+                "--connect",
                 "tcp/127.0.0.1:7447",
                 "--duration",
                 "5",

@@ -10,152 +10,17 @@
 
 mod common;
 
+use common::netns::{events, mono_ns, NetnsPair, Side, ADDR_A};
 use common::{json, serial, short_scenario, text};
-use serde_json::Value;
-use std::path::Path;
-use std::process::{Child, Command, Stdio};
+use std::process::Stdio;
 use std::time::{Duration, Instant};
-
-fn mono_ns() -> u64 {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: a valid timespec to write into.
-    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
-    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
-}
-
-fn ip(args: &[&str]) -> bool {
-    Command::new("ip")
-        .args(args)
-        .stderr(Stdio::null())
-        .status()
-        .is_ok_and(|s| s.success())
-}
-
-/// Two namespaces and the veth pair between them; removed on drop (with the veth inside).
-struct NetnsPair {
-    a: String,
-    b: String,
-    veth_a: String,
-}
-
-const ADDR_A: &str = "10.213.0.1";
-
-impl NetnsPair {
-    fn new() -> Option<Self> {
-        let id = std::process::id();
-        let p = Self {
-            a: format!("qca{id}"),
-            b: format!("qcb{id}"),
-            veth_a: format!("qva{id}"),
-        };
-        let veth_b = format!("qvb{id}");
-        let ok = ip(&["netns", "add", &p.a])
-            && ip(&["netns", "add", &p.b])
-            && ip(&[
-                "link", "add", &p.veth_a, "type", "veth", "peer", "name", &veth_b,
-            ])
-            && ip(&["link", "set", &p.veth_a, "netns", &p.a])
-            && ip(&["link", "set", &veth_b, "netns", &p.b])
-            && ip(&[
-                "-n",
-                &p.a,
-                "addr",
-                "add",
-                &format!("{ADDR_A}/30"),
-                "dev",
-                &p.veth_a,
-            ])
-            && ip(&["-n", &p.b, "addr", "add", "10.213.0.2/30", "dev", &veth_b])
-            && ip(&["-n", &p.a, "link", "set", &p.veth_a, "up"])
-            && ip(&["-n", &p.b, "link", "set", &veth_b, "up"])
-            && ip(&["-n", &p.a, "link", "set", "lo", "up"])
-            && ip(&["-n", &p.b, "link", "set", "lo", "up"]);
-        ok.then_some(p)
-    }
-
-    /// Cuts the link (every packet in or out of the plant side's veth dropped) or restores it.
-    /// Not `ip link set down`: a downed interface fails the sends, and Zenoh closes a UDP link
-    /// whose send fails (found: no recovery within 10 s); over TCP the retransmission backoff
-    /// delays the stream by up to the next retransmission after the link returns (0.4 s and
-    /// more after a 1 s cut, long enough for the blind failsafe to switch the motors off).
-    fn link(&self, up: bool) {
-        let v = &self.veth_a;
-        let rules = if up {
-            "delete table inet qccut".to_string()
-        } else {
-            format!(
-                "add table inet qccut; \
-                 add chain inet qccut o {{ type filter hook output priority 0 ; policy accept ; }}; \
-                 add rule inet qccut o oifname {v} drop; \
-                 add chain inet qccut i {{ type filter hook input priority 0 ; policy accept ; }}; \
-                 add rule inet qccut i iifname {v} drop"
-            )
-        };
-        let ok = Command::new("ip")
-            .args(["netns", "exec", &self.a, "nft", &rules])
-            .status()
-            .is_ok_and(|s| s.success());
-        assert!(ok, "nft: {rules}");
-    }
-
-    fn exec(&self, ns: &str, program: &Path) -> Command {
-        let mut c = Command::new("ip");
-        c.args(["netns", "exec", ns]).arg(program);
-        c
-    }
-}
-
-impl Drop for NetnsPair {
-    fn drop(&mut self) {
-        ip(&["netns", "del", &self.a]);
-        ip(&["netns", "del", &self.b]);
-    }
-}
-
-/// Kills a side still running when the test fails early.
-struct Side(Option<Child>);
-
-impl Drop for Side {
-    fn drop(&mut self) {
-        if let Some(c) = self.0.as_mut() {
-            let _ = c.kill();
-            let _ = c.wait();
-        }
-    }
-}
-
-fn events(t: &Value) -> Vec<(f64, String)> {
-    t["events"]
-        .as_array()
-        .map(|a| {
-            a.iter()
-                .filter_map(|e| Some((e["t"].as_f64()?, e["what"].as_str()?.to_string())))
-                .collect()
-        })
-        .unwrap_or_default()
-}
 
 #[test]
 fn a_one_second_link_cut_is_a_fault_both_sides_ride_out() {
     let _g = serial();
-    // SAFETY: no preconditions.
-    if unsafe { libc::geteuid() } != 0 {
-        eprintln!("not root: network namespaces cannot be made here; not exercised");
+    let Some(net) = NetnsPair::for_link_test() else {
         return;
-    }
-    let Some(net) = NetnsPair::new() else {
-        panic!("root, yet the namespaces and veth pair could not be made (is iproute2 installed?)");
     };
-    assert!(
-        Command::new("nft")
-            .arg("--version")
-            .output()
-            .is_ok_and(|o| o.status.success()),
-        "nft is missing: `apt-get install nftables` (.ci/run installs it)"
-    );
     let (_tmp, dir) = common::scratch_dir();
     let d = dir.as_path();
     let base = short_scenario(d, 20.0);

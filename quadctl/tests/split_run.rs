@@ -1,11 +1,13 @@
 //! A run split in two over Zenoh (issue 15): `--role plant` hosts the run (plant-sim, sensors,
 //! the scenario), `--role controller` joins it from a Linux time namespace whose
-//! CLOCK_MONOTONIC is 7 s ahead, the two joined only by loopback TCP. The split run flies the
+//! CLOCK_MONOTONIC is 7 s ahead. As root the two sides are in two network namespaces joined by
+//! a veth pair, over UDP (else on loopback TCP, one network). The split run flies the
 //! mission as a one-host run does, and each side measures the other's clock offset to within
 //! 100 µs of the 7 s injected. Nothing here asserts a timing.
 
 mod common;
 
+use common::netns::{wait_for_file, NetnsPair, Side, ADDR_A};
 use common::{json, serial, short_scenario, text};
 use serde_json::Value;
 use std::path::Path;
@@ -67,30 +69,72 @@ fn a_split_run_across_shifted_clocks_flies_as_one_host_and_measures_the_offset()
         .expect("quadctl runs");
     assert!(o.status.success(), "one-host run: {}", text(&o));
 
-    let port = free_port();
-    let endpoint = format!("tcp/127.0.0.1:{port}");
-    let plant_side = Command::new(&q)
+    // Root: the two sides in two network namespaces joined by a veth pair, over UDP (the
+    // transport docs/hil.md gives a Pi); else both on loopback TCP.
+    let net = if common::netns::is_root() {
+        Some(NetnsPair::new().expect("root, yet no namespaces and veth pair (iproute2?)"))
+    } else {
+        eprintln!("not root: no network namespaces; both sides on loopback TCP");
+        None
+    };
+    let (endpoint, port) = match &net {
+        Some(_) => (format!("udp/{ADDR_A}:7447"), None),
+        None => {
+            let port = free_port();
+            (format!("tcp/127.0.0.1:{port}"), Some(port))
+        }
+    };
+    let in_ns = |ns: Option<&str>, program: &Path| match ns {
+        Some(ns) => {
+            let mut c = Command::new("ip");
+            c.args(["netns", "exec", ns]).arg(program);
+            c
+        }
+        None => Command::new(program),
+    };
+    let plant_side = in_ns(net.as_ref().map(|n| n.a.as_str()), &q)
         .args(common::plant_side_args(&scen, &plant, &endpoint))
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
         .expect("the plant side starts");
-    wait_listening(port);
+    let mut plant_side = Side(Some(plant_side));
+    match port {
+        Some(port) => wait_listening(port),
+        None => {
+            // The listener is up once the offer is written (the bridge opens its session first).
+            wait_for_file(
+                &plant.join("proc/session.offer.json"),
+                Duration::from_secs(60),
+                "the plant side",
+            );
+            std::thread::sleep(Duration::from_millis(500));
+        }
+    }
     let shifted = time_namespaces();
     let mut c = if shifted {
-        let mut c = Command::new("unshare");
+        let mut c = Command::new("ip");
+        match &net {
+            Some(n) => {
+                c.args(["netns", "exec", &n.b, "unshare"]);
+            }
+            None => c = Command::new("unshare"),
+        }
         c.args(["--time", "--monotonic", &SHIFT_S.to_string()])
             .arg(&q);
         c
     } else {
         eprintln!("no time namespaces here (not root?): both sides share one clock; the offset is checked against 0");
-        Command::new(&q)
+        in_ns(net.as_ref().map(|n| n.b.as_str()), &q)
     };
     let o = c
         .args(common::controller_side_args(&ctrl, &endpoint))
         .output()
         .expect("the controller side runs");
-    let p = plant_side.wait_with_output().expect("the plant side ends");
+    let p = plant_side
+        .take()
+        .wait_with_output()
+        .expect("the plant side ends");
     assert!(o.status.success(), "controller side: {}", text(&o));
     assert!(p.status.success(), "plant side: {}", text(&p));
 

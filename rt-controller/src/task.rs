@@ -292,6 +292,9 @@ pub struct TaskCounters {
     pub baro_used: u64,
     pub baro_refused: u64,
     pub measurements_used: u64,
+    /// Law steps with no measurement of their instant (the last one held; the observers
+    /// predicted without correcting): samples lost or later than the instant's wait.
+    pub held_measurements: u64,
     /// 1 when this instance resumed a crashed one's checkpoint.
     pub resumed: u64,
 }
@@ -1033,9 +1036,23 @@ impl ControllerTask {
             }
             self.counters.law_resets = self.counters.law_resets.saturating_sub(1);
         }
+        // A measurement of this instant, or the last one held (none came for it).
+        let sampled = match self.cfg.source {
+            MeasurementSource::Estimator => true,
+            MeasurementSource::Truth => self.newest_measured.is_some_and(|n| {
+                n.header.stamp_ns.saturating_add(INSTANT_TOLERANCE_NS)
+                    >= self
+                        .start_ns
+                        .saturating_add(j.saturating_mul(self.period_ns))
+            }),
+        };
+        if !sampled {
+            self.counters.held_measurements += 1;
+        }
         let out = self.ctrl.step(&ControlInput {
             measurement: m,
             setpoint,
+            sampled,
         });
         self.last_out = Some(out);
         self.last_good = Some(m);

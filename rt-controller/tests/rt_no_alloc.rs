@@ -120,6 +120,7 @@ fn rt_cycle_path_allocates_nothing() {
     let input = ControlInput {
         measurement: hover,
         setpoint,
+        sampled: true,
     };
     let mut timer = PeriodicTimer::new(PERIOD_NS).expect("timer");
     let mut monitor = DeadlineMonitor::new(MonitorConfig::new(PERIOD_NS)).expect("monitor");
@@ -218,6 +219,7 @@ fn every_control_law_steps_without_allocating() {
                         let out = law.step(&ControlInput {
                             measurement: m,
                             setpoint,
+                            sampled: true,
                         });
                         acc += out.rotor_forces[0];
                     }

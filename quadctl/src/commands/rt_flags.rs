@@ -55,6 +55,11 @@ pub struct RtFlags {
     /// plus a fixed phase (`time`) [default: data].
     #[arg(long, value_enum)]
     pub trigger: Option<TriggerMode>,
+    /// How long after its boundary the controller waits for an IMU sample before it runs
+    /// without it (µs) [scenario: realtime.imu_grace_us; default 2500]. The controller side
+    /// of a split run adds the link's one-way delay to it (docs/hil.md).
+    #[arg(long, value_parser = clap::value_parser!(u64).range(0..1_000_000))]
+    pub imu_grace_us: Option<u64>,
     /// Time between starting the processes and the shared start instant (s) [default 1].
     #[arg(long)]
     pub startup_margin: Option<f64>,
@@ -118,6 +123,7 @@ impl RtFlags {
             rt.stale_command = Some(stale);
         }
         set(&mut rt.trigger, self.trigger);
+        set(&mut rt.imu_grace_us, self.imu_grace_us);
         if let Some(m) = self.startup_margin {
             if !(m.is_finite() && (0.05..=60.0).contains(&m)) {
                 bail!("--startup-margin = {m}: out of range (allowed: 0.05..=60 s)");

@@ -468,6 +468,18 @@ fn agree(
         joined.offset_ns * 1e-3,
         joined.uncertainty_ns * 1e-3
     );
+    // The offset's bound is half the fastest round trip: the link's one-way delay at best.
+    // A sample later than the grace after its boundary runs its cycle without it.
+    if sp.role == Side::Controller {
+        let grace_ns = eff.scenario.realtime.imu_grace_us as f64 * 1e3;
+        if joined.uncertainty_ns + 1e6 > grace_ns {
+            eprintln!(
+                "quadctl: warning: the link takes {:.1} ms or more one way and the controller waits {:.1} ms for a sample after its boundary (realtime.imu_grace_us): give it the link's delay with --imu-grace-us",
+                joined.uncertainty_ns * 1e-6,
+                grace_ns * 1e-6
+            );
+        }
+    }
     Ok((eff, env, joined.start_ns_local))
 }
 
@@ -1129,6 +1141,27 @@ pub fn table(summary: &RunSummary, timing: &Value) -> String {
             clock["pings"],
             clock["unanswered"]
         );
+    }
+    // The link as this side saw it: per incoming topic, transit and what was lost.
+    let r = &timing["bridge"]["report"];
+    if let Some(received) = r["received"].as_object() {
+        for (topic, c) in received {
+            let tr = &r["received_transit"][topic];
+            let n = |k: &str| c[k].as_u64().unwrap_or(0);
+            s += &format!(
+                "link {topic:<10} transit p50/p99/max µs {}/{}/{}, {} frames, {} lost, {} expired, {} refused\n",
+                us(&tr["p50_ns"]),
+                us(&tr["p99_ns"]),
+                us(&tr["max_ns"]),
+                n("frames"),
+                n("gaps"),
+                n("expired"),
+                c["refused"]
+                    .as_object()
+                    .map(|o| o.values().filter_map(Value::as_u64).sum::<u64>())
+                    .unwrap_or(0)
+            );
+        }
     }
     if let Some(st) = timing["host"]["steal_s"].as_f64() {
         s += &format!(

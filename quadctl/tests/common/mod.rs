@@ -2,6 +2,8 @@
 //! short scenarios and the lock that keeps real-time runs from sharing the two CPUs.
 #![allow(dead_code)] // each test file uses its own subset
 
+pub mod netns;
+
 use serde_json::Value;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
