@@ -15,8 +15,10 @@
 //! - [`session`]: how the two sides agree on one run (the plant side hosts, the controller
 //!   side joins), and the clock exchanges' wire form.
 //! - [`restamp`]: a relayed message's instants moved onto the receiving host's clock.
+//! - [`credentials`]: the run's TLS files and the Zenoh access control built on them.
 
 pub mod clock_sync;
+pub mod credentials;
 pub mod endpoint;
 pub mod frame;
 pub mod key;

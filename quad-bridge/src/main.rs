@@ -83,9 +83,52 @@ struct Args {
     /// How far ahead of the first join t0 is fixed (ms): the joining side's set-up.
     #[arg(long, default_value_t = 3000)]
     start_margin_ms: u64,
+    /// The run's credentials (`bridge::credentials`): mutual TLS and access control. Required
+    /// with `tls/` endpoints, refused with others.
+    #[arg(long)]
+    tls_dir: Option<std::path::PathBuf>,
 }
 
-fn config(listen: &[Endpoint], connect: &[Endpoint]) -> Result<zenoh::Config> {
+/// The TLS set-up of `endpoints` with `tls_dir`: every endpoint TLS and the files there, or none
+/// and no directory.
+fn check_tls(endpoints: &[Endpoint], tls_dir: Option<&std::path::Path>, role: Role) -> Result<()> {
+    use bridge::endpoint::Protocol;
+    let tls = endpoints
+        .iter()
+        .filter(|e| e.protocol == Protocol::Tls)
+        .count();
+    match tls_dir {
+        None if tls > 0 => anyhow::bail!(
+            "tls/ endpoints need the run's credentials (--tls-dir DIR; `quadctl run` passes its --credentials)"
+        ),
+        None => Ok(()),
+        Some(d) => {
+            if tls != endpoints.len() {
+                anyhow::bail!(
+                    "--tls-dir {}: every endpoint must then be tls/ (a plain link would bypass the credentials)",
+                    d.display()
+                );
+            }
+            for f in bridge::credentials::needed(role) {
+                if !d.join(f).is_file() {
+                    anyhow::bail!(
+                        "--tls-dir {}: {f} is missing (the {} side needs {}; copy them from the host that created the credentials, see docs/hil.md)",
+                        d.display(),
+                        role.name(),
+                        bridge::credentials::needed(role).join(", ")
+                    );
+                }
+            }
+            Ok(())
+        }
+    }
+}
+
+fn config(
+    listen: &[Endpoint],
+    connect: &[Endpoint],
+    tls: Option<(&std::path::Path, Role, &VehicleId)>,
+) -> Result<zenoh::Config> {
     let mut c = zenoh::Config::default();
     let list = |e: &[Endpoint]| {
         serde_json::to_string(&e.iter().map(|e| e.to_string()).collect::<Vec<_>>())
@@ -101,6 +144,11 @@ fn config(listen: &[Endpoint], connect: &[Endpoint]) -> Result<zenoh::Config> {
     // Only the endpoints named: no multicast scouting, no gossip to other locators.
     set(&mut c, "scouting/multicast/enabled", "false")?;
     set(&mut c, "scouting/gossip/enabled", "false")?;
+    if let Some((dir, role, vehicle)) = tls {
+        for (k, v) in bridge::credentials::zenoh_entries(dir, role, vehicle) {
+            set(&mut c, &k, &v)?;
+        }
+    }
     Ok(c)
 }
 
@@ -185,7 +233,10 @@ fn run(a: Args) -> Result<()> {
             a.max_transit_ms
         );
     }
-    let session = zenoh::open(config(&listen, &connect)?)
+    let all: Vec<Endpoint> = listen.iter().chain(&connect).cloned().collect();
+    check_tls(&all, a.tls_dir.as_deref(), role)?;
+    let tls = a.tls_dir.as_deref().map(|d| (d, role, &vehicle));
+    let session = zenoh::open(config(&listen, &connect, tls)?)
         .wait()
         .map_err(|e| anyhow::anyhow!("opening the zenoh session: {e}"))?;
     let clock_state = clock::SharedClock::default();

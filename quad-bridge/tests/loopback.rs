@@ -175,7 +175,9 @@ fn topics_cross_between_two_hosts_and_another_run_is_refused() {
         got.len()
     );
     assert!(motors > 0, "no motor command crossed back");
-    // Bit for bit, in order, from this run only.
+    // Bit for bit, in order, from this run only; but `publish_ns`, which is the bridge's
+    // publication on this side (a data-triggered reader's lateness runs from there).
+    let t_start = now_ns_test();
     for w in got.windows(2) {
         assert!(
             w[1].header.seq > w[0].header.seq,
@@ -185,7 +187,13 @@ fn topics_cross_between_two_hosts_and_another_run_is_refused() {
     }
     for s in &got {
         assert_eq!(s.header.run_id, RUN, "another run's sample got through");
-        let want = imu(RUN, s.header.seq);
+        let mut want = imu(RUN, s.header.seq);
+        assert!(
+            s.header.publish_ns > want.header.publish_ns && s.header.publish_ns < t_start,
+            "publish_ns {} is no publication on this host before {t_start}",
+            s.header.publish_ns
+        );
+        want.header.publish_ns = s.header.publish_ns;
         assert_eq!(bytemuck::bytes_of(s), bytemuck::bytes_of(&want));
     }
     stop(bc);
@@ -238,4 +246,15 @@ fn topics_cross_between_two_hosts_and_another_run_is_refused() {
         imu_in["gaps"],
         imu_in["refused"]["run_id"]
     );
+}
+
+/// CLOCK_MONOTONIC (ns), the clock the bridge stamps its publications on.
+fn now_ns_test() -> u64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: a valid timespec to write into.
+    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
+    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
 }

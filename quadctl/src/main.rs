@@ -42,6 +42,9 @@ enum Command {
     /// execution-time percentile curves per process and a timeline of deadline misses,
     /// stalls, failsafes and injected faults.
     Report(commands::report::ReportArgs),
+    /// Creates a split run's TLS credentials (a CA and both sides' certificates) now; `quadctl
+    /// run --role plant` with tls/ endpoints does it on first use.
+    Credentials(commands::credentials::CredentialsArgs),
 }
 
 fn main() {
@@ -54,6 +57,7 @@ fn main() {
         Command::CompareSummaries(a) => commands::compare::run(a),
         Command::CompareRuns(a) => commands::compare_runs::run(a),
         Command::Doctor(a) => commands::doctor::run(a),
+        Command::Credentials(a) => commands::credentials::run(a),
         Command::Run(a) => commands::run::run(a),
         Command::Bench(a) => commands::bench::run(a),
         Command::Campaign(a) => commands::campaign::run(a),

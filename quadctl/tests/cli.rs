@@ -465,6 +465,8 @@ fn bad_split_run_flags_are_refused_before_anything_starts() {
     let d = tempfile::tempdir().expect("tempdir");
     let out = d.path().join("out");
     let out = out.to_str().expect("utf8");
+    let empty_creds = d.path().join("creds");
+    let empty_creds = empty_creds.to_str().expect("utf8");
     for (args, needles) in [
         (
             vec!["--role", "plant"],
@@ -521,6 +523,39 @@ fn bad_split_run_flags_are_refused_before_anything_starts() {
                 "0",
             ],
             vec!["--join-timeout", "allowed"],
+        ),
+        (
+            vec![
+                "--role",
+                "plant",
+                "--listen",
+                "tls/0.0.0.0:7447",
+                "--listen",
+                "udp/0.0.0.0:7448",
+            ],
+            vec!["every endpoint is tls/ or none"],
+        ),
+        (
+            vec![
+                "--role",
+                "plant",
+                "--listen",
+                "udp/0.0.0.0:7447",
+                "--credentials",
+                "/nonexistent",
+            ],
+            vec!["--credentials", "only with tls/"],
+        ),
+        (
+            vec![
+                "--role",
+                "controller",
+                "--connect",
+                "tls/127.0.0.1:7447",
+                "--credentials",
+                empty_creds,
+            ],
+            vec!["ca.pem is missing", "controller.key", "docs/hil.md"],
         ),
     ] {
         let mut a = vec!["run", "--out", out];

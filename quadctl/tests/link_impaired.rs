@@ -10,11 +10,10 @@
 
 mod common;
 
-use common::netns::{wait_for_file, DelayRelay, NetnsPair, Side, ADDR_A};
+use common::netns::{wait_for_plant_side, DelayRelay, NetnsPair, ADDR_A};
 use common::{json, serial, short_scenario, text};
 use serde_json::Value;
 use std::net::SocketAddr;
-use std::process::Stdio;
 use std::time::Duration;
 
 const DELAY: Duration = Duration::from_millis(2);
@@ -70,31 +69,21 @@ fn a_delayed_lossy_link_costs_frames_not_the_vehicle() {
         JITTER.as_millis()
     );
 
-    let mut p = Side(Some(
-        net.exec(&net.a, &q)
-            .args(common::plant_side_args(&scen, &plant, &plant_endpoint))
-            .stdout(Stdio::piped())
-            .stderr(Stdio::piped())
-            .spawn()
-            .expect("the plant side starts"),
-    ));
-    wait_for_file(
-        &plant.join("proc/session.offer.json"),
-        Duration::from_secs(60),
-        "the plant side",
+    let mut p = net.side(
+        &net.a,
+        &q,
+        common::plant_side_args(&scen, &plant, &plant_endpoint),
     );
-    std::thread::sleep(Duration::from_millis(500));
-    let mut c = Side(Some(
-        net.exec(&net.b, &q)
-            .args(common::controller_side_args(&ctrl, &connect))
-            // The sample's wait covers the link: 3 ms at most here, on top of the default
-            // 2.5 ms for the sensors' own pipeline (docs/hil.md).
-            .args(["--imu-grace-us", "6000"])
-            .stdout(Stdio::piped())
-            .stderr(Stdio::piped())
-            .spawn()
-            .expect("the controller side starts"),
-    ));
+    wait_for_plant_side(&plant);
+    // The sample's wait covers the link: 3 ms at most here, on top of the default 2.5 ms
+    // for the sensors' own pipeline (docs/hil.md).
+    let mut c = net.side(
+        &net.b,
+        &q,
+        common::controller_side_args(&ctrl, &connect)
+            .into_iter()
+            .chain(["--imu-grace-us", "6000"].map(Into::into)),
+    );
     let co = c.take().wait_with_output().expect("controller side ends");
     let po = p.take().wait_with_output().expect("plant side ends");
     assert!(co.status.success(), "controller side: {}", text(&co));

@@ -10,9 +10,8 @@
 
 mod common;
 
-use common::netns::{events, mono_ns, NetnsPair, Side, ADDR_A};
+use common::netns::{events, mono_ns, wait_for_plant_side, NetnsPair, ADDR_A};
 use common::{json, serial, short_scenario, text};
-use std::process::Stdio;
 use std::time::{Duration, Instant};
 
 #[test]
@@ -35,30 +34,13 @@ fn a_one_second_link_cut_is_a_fault_both_sides_ride_out() {
 
     // UDP: a datagram lost is a gap, nothing waits to be retransmitted.
     let endpoint = format!("udp/{ADDR_A}:7447");
-    let mut p = Side(Some(
-        net.exec(&net.a, &q)
-            .args(common::plant_side_args(&scen, &plant, &endpoint))
-            .stdout(Stdio::piped())
-            .stderr(Stdio::piped())
-            .spawn()
-            .expect("the plant side starts"),
-    ));
-    // The listener's up once the session offer is written (the bridge opens its session first).
-    let offer = plant.join("proc/session.offer.json");
-    let t = Instant::now();
-    while !offer.exists() {
-        assert!(t.elapsed() < Duration::from_secs(60), "no offer written");
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    std::thread::sleep(Duration::from_millis(500));
-    let mut c = Side(Some(
-        net.exec(&net.b, &q)
-            .args(common::controller_side_args(&ctrl, &endpoint))
-            .stdout(Stdio::piped())
-            .stderr(Stdio::piped())
-            .spawn()
-            .expect("the controller side starts"),
-    ));
+    let mut p = net.side(
+        &net.a,
+        &q,
+        common::plant_side_args(&scen, &plant, &endpoint),
+    );
+    wait_for_plant_side(&plant);
+    let mut c = net.side(&net.b, &q, common::controller_side_args(&ctrl, &endpoint));
     let joined = plant.join("proc/session.joined.json");
     let t = Instant::now();
     while !joined.exists() {

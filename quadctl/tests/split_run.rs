@@ -155,6 +155,23 @@ fn a_split_run_across_shifted_clocks_flies_as_one_host_and_measures_the_offset()
     assert_eq!(names(&tp), ["plant-sim", "sensors"], "{tp:#}");
     assert_eq!(names(&tc), ["rt-controller"], "{tc:#}");
 
+    // The controller's loop lateness with the bridge and without it, side by side (printed,
+    // not asserted: a timing claim is a bench's; docs/hil.md has the figures). Over the bridge
+    // a data-triggered cycle's lateness runs from the bridge's local publication.
+    for (what, dir) in [("one host", &one), ("split, with the bridge", &ctrl)] {
+        let l = &json(&dir.join("timing.json"))["processes"]["rt-controller"]["lateness"];
+        let us = |k: &str| l[k].as_f64().unwrap_or(f64::NAN) * 1e-3;
+        eprintln!(
+            "controller lateness, {what}: p50 {:.1} µs, p90 {:.1}, p99 {:.1}, p99.9 {:.1}, max {:.1} ({} cycles)",
+            us("p50_ns"),
+            us("p90_ns"),
+            us("p99_ns"),
+            us("p999_ns"),
+            us("max_ns"),
+            l["count"]
+        );
+    }
+
     // Tracking within 10 % (+1 cm) of the one-host run, on both sides' records.
     for axis in ["x", "y", "z"] {
         let base = rms(&one, axis);

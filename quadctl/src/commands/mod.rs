@@ -5,6 +5,7 @@ pub mod bench;
 pub mod campaign;
 pub mod compare;
 pub mod compare_runs;
+pub mod credentials;
 pub mod doctor;
 pub mod eso_table;
 pub mod margins;

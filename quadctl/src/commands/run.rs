@@ -61,6 +61,11 @@ pub struct RunArgs {
     /// Both sides run on this host (one clock): stamps cross unmapped.
     #[arg(long, requires = "role")]
     pub same_clock: bool,
+    /// The run's TLS credentials, for tls/ endpoints: mutual TLS and access control. The plant
+    /// side creates them on first use; the controller host needs ca.pem, controller.pem and
+    /// controller.key from there (docs/hil.md) [default: ~/.config/quadctl/hil].
+    #[arg(long, requires = "role", value_name = "DIR")]
+    pub credentials: Option<PathBuf>,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
@@ -109,6 +114,7 @@ pub fn run(a: RunArgs) -> Result<()> {
         connect: a.connect.clone(),
         join_timeout_s: a.join_timeout,
         same_clock: a.same_clock,
+        credentials: a.credentials.clone(),
     });
     a.rt.apply(o.rt_mut())?;
     o.record_dir = a.rt.record_dir.clone();

@@ -7,6 +7,7 @@
 //! The supervisor runs SCHED_OTHER. It is the only process that cleans up dead iceoryx2 nodes
 //! (a file-system scan: never in an RT loop).
 
+pub mod credentials;
 pub mod flight_log;
 pub mod foxglove;
 pub mod recorder;
@@ -53,11 +54,30 @@ pub struct Split {
     pub join_timeout_s: f64,
     /// Both sides on one host: stamps cross unmapped.
     pub same_clock: bool,
+    /// The run's TLS credentials (with `tls/` endpoints); default
+    /// [`credentials::default_dir`].
+    pub credentials: Option<std::path::PathBuf>,
 }
 
 impl Split {
     /// The values checked as the bridge will read them: an error names the flag, the value
     /// and what is allowed.
+    /// The credentials directory when the endpoints are TLS (None: a plain link).
+    pub fn tls_dir(&self) -> Result<Option<std::path::PathBuf>> {
+        if !self
+            .listen
+            .iter()
+            .chain(&self.connect)
+            .any(|v| v.starts_with("tls/"))
+        {
+            return Ok(None);
+        }
+        match self.credentials.clone().or_else(credentials::default_dir) {
+            Some(d) => Ok(Some(d)),
+            None => bail!("tls/ endpoints: no HOME or XDG_CONFIG_HOME to keep the credentials in; give --credentials DIR"),
+        }
+    }
+
     pub fn validate(&self) -> Result<()> {
         bridge::key::VehicleId::new(&self.vehicle)
             .map_err(|e| anyhow::anyhow!("--vehicle = {:?}: {e}", self.vehicle))?;
@@ -66,6 +86,29 @@ impl Split {
         }
         for v in &self.connect {
             bridge::endpoint::Endpoint::parse("--connect", v)?;
+        }
+        let tls = self
+            .listen
+            .iter()
+            .chain(&self.connect)
+            .filter(|v| v.starts_with("tls/"))
+            .count();
+        if tls > 0 && tls != self.listen.len() + self.connect.len() {
+            bail!("--listen / --connect: either every endpoint is tls/ or none is (a plain link beside a TLS one would bypass the credentials)");
+        }
+        if tls == 0 {
+            if let Some(d) = &self.credentials {
+                bail!(
+                    "--credentials {}: only with tls/ endpoints (the credentials secure a TLS link)",
+                    d.display()
+                );
+            }
+        }
+        // The controller side brings its credentials (the plant side makes them if missing).
+        if self.role == bridge::role::Role::Controller {
+            if let Some(dir) = self.tls_dir()? {
+                credentials::check(&dir, self.role)?;
+            }
         }
         if self.listen.is_empty() && self.connect.is_empty() {
             bail!(

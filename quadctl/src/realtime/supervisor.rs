@@ -333,6 +333,15 @@ fn start_split(
     if sp.same_clock {
         args.push("--same-clock".into());
     }
+    if let Some(dir) = sp.tls_dir()? {
+        if super::credentials::ensure(&dir, sp.role)? {
+            eprintln!(
+                "quadctl: created the split runs' credentials in {} (docs/hil.md says what the controller host needs)",
+                dir.display()
+            );
+        }
+        args.extend(["--tls-dir".into(), dir.into()]);
+    }
     match sp.role {
         Side::Plant => {
             let sc = effective_scenario(&opts.scenario);

@@ -45,7 +45,13 @@ pub struct NetnsPair {
     pub b: String,
     pub veth_a: String,
     pub veth_b: String,
+    /// A third namespace on a veth pair of its own to `a` ([`NetnsPair::add_outsider`]).
+    pub c: Option<String>,
 }
+
+/// The plant side's address towards the outsider (namespace `c`), and the outsider's.
+pub const ADDR_A_TO_C: &str = "10.213.1.1";
+pub const ADDR_C: &str = "10.213.1.2";
 
 impl NetnsPair {
     pub fn new() -> Option<Self> {
@@ -55,6 +61,7 @@ impl NetnsPair {
             b: format!("qcb{id}"),
             veth_a: format!("qva{id}"),
             veth_b: format!("qvb{id}"),
+            c: None,
         };
         let ok = ip(&["netns", "add", &p.a])
             && ip(&["netns", "add", &p.b])
@@ -91,6 +98,32 @@ impl NetnsPair {
             return None;
         }
         Some(p)
+    }
+
+    /// A third namespace `c`, joined to `a` (the plant side) by a veth pair of its own: a host
+    /// on the plant's network that is no part of the run.
+    pub fn add_outsider(&mut self) {
+        let id = std::process::id();
+        let (c, va, vc) = (format!("qcc{id}"), format!("qxa{id}"), format!("qxc{id}"));
+        assert!(ip(&["netns", "add", &c]), "netns add {c}");
+        self.c = Some(c.clone());
+        let ok = ip(&["link", "add", &va, "type", "veth", "peer", "name", &vc])
+            && ip(&["link", "set", &va, "netns", &self.a])
+            && ip(&["link", "set", &vc, "netns", &c])
+            && ip(&[
+                "-n",
+                &self.a,
+                "addr",
+                "add",
+                &format!("{ADDR_A_TO_C}/30"),
+                "dev",
+                &va,
+            ])
+            && ip(&["-n", &c, "addr", "add", &format!("{ADDR_C}/30"), "dev", &vc])
+            && ip(&["-n", &self.a, "link", "set", &va, "up"])
+            && ip(&["-n", &c, "link", "set", &vc, "up"])
+            && ip(&["-n", &c, "link", "set", "lo", "up"]);
+        assert!(ok, "the outsider's veth pair");
     }
 
     /// For a link test: None (said why) when not root; the pair, with nftables checked to be
@@ -212,6 +245,23 @@ impl NetnsPair {
         true
     }
 
+    /// Starts one side of a split run (`quadctl` with `args`) in namespace `ns`, its output
+    /// kept for the end.
+    pub fn side<I, S>(&self, ns: &str, program: &Path, args: I) -> Side
+    where
+        I: IntoIterator<Item = S>,
+        S: AsRef<std::ffi::OsStr>,
+    {
+        Side(Some(
+            self.exec(ns, program)
+                .args(args)
+                .stdout(Stdio::piped())
+                .stderr(Stdio::piped())
+                .spawn()
+                .expect("a side of the split run starts"),
+        ))
+    }
+
     pub fn exec(&self, ns: &str, program: &Path) -> Command {
         let mut c = Command::new("ip");
         c.args(["netns", "exec", ns]).arg(program);
@@ -223,6 +273,9 @@ impl Drop for NetnsPair {
     fn drop(&mut self) {
         ip(&["netns", "del", &self.a]);
         ip(&["netns", "del", &self.b]);
+        if let Some(c) = &self.c {
+            ip(&["netns", "del", c]);
+        }
     }
 }
 
@@ -417,6 +470,17 @@ pub fn events(t: &serde_json::Value) -> Vec<(f64, String)> {
                 .collect()
         })
         .unwrap_or_default()
+}
+
+/// Waits until the plant side in `plant_dir` listens: its offer is written once the bridge's
+/// session is open; then half a second for the listener.
+pub fn wait_for_plant_side(plant_dir: &Path) {
+    wait_for_file(
+        &plant_dir.join("proc/session.offer.json"),
+        Duration::from_secs(60),
+        "the plant side",
+    );
+    std::thread::sleep(Duration::from_millis(500));
 }
 
 /// Waits for `path` to appear (a side's progress file), at most `limit`.
