@@ -62,8 +62,11 @@ fn put_keys(role: Role, vehicle: &VehicleId) -> Vec<String> {
 
 /// Zenoh configuration entries (key, JSON5 value) for a host of `role` with its credentials in
 /// `dir`: mutual TLS and the access control. Server names are not checked (hosts are reached
-/// by address, which changes; the certificates are only ever signed by the run's own CA, and
-/// both sides must present one).
+/// by address, which changes). The listening side trusts only the run's CA for the client
+/// certificate it demands; the connecting side's trust store is Zenoh's: the run's CA *and*
+/// the public web CAs, so a listener with any publicly signed certificate completes the
+/// handshake. The access control is what stops it there: its certificate's name is not the
+/// other side's, and that name is granted nothing.
 pub fn zenoh_entries(dir: &Path, role: Role, vehicle: &VehicleId) -> Vec<(String, String)> {
     let path = |f: &str| {
         serde_json::to_string(&dir.join(f).to_string_lossy()).unwrap_or_else(|_| "\"\"".into())

@@ -166,6 +166,15 @@ pub fn topic_of(h: &FrameHeader) -> Option<Topic> {
 
 /// The message of a frame of topic `M::TOPIC`, every check passed: format, layout, run, topic,
 /// length, and the message's own validation against `run_id`.
+/// The `publish_ns` of the message a frame carries (every message starts with its
+/// [`msgs::Header`]: run id, sequence, stamp, publish), without decoding the rest; None for a
+/// frame too short to hold it.
+pub fn message_publish_ns(bytes: &[u8]) -> Option<u64> {
+    let at = HEADER_BYTES + 3 * 8;
+    let b: [u8; 8] = bytes.get(at..at + 8)?.try_into().ok()?;
+    Some(u64::from_ne_bytes(b))
+}
+
 pub fn decode<M: Message + Pod>(bytes: &[u8], run_id: u64) -> Result<(FrameHeader, M), FrameError> {
     let h = header(bytes, run_id)?;
     let want_index = topic_index(M::TOPIC);
@@ -226,6 +235,15 @@ mod tests {
         let mut shifted = vec![0u8];
         shifted.extend_from_slice(&buf);
         assert!(decode::<ImuSample>(&shifted[1..], RUN).is_ok());
+    }
+
+    #[test]
+    fn the_carried_messages_publish_stamp_is_read_without_decoding() {
+        let mut buf = Vec::new();
+        let m = imu();
+        encode(&m, RUN, 1, 2, &mut buf);
+        assert_eq!(message_publish_ns(&buf), Some(m.header.publish_ns));
+        assert_eq!(message_publish_ns(&buf[..HEADER_BYTES + 20]), None);
     }
 
     #[test]

@@ -135,17 +135,27 @@ impl Incoming {
     }
 
     /// The offset (peer − this clock, ns) incoming stamps are mapped with now: 0 on one clock,
-    /// None across hosts until the first estimate.
-    fn offset_now(&self) -> Option<f64> {
+    /// the join's on the joining side, else the live estimate (None until the first).
+    fn map_offset_now(&self) -> Option<f64> {
         if self.same_clock {
             return Some(0.0);
         }
         if let Some(o) = self.fixed_offset_ns {
             return Some(o);
         }
+        self.live_offset_now()
+    }
+
+    /// The live estimate of the offset (what a frame's transit is judged with: the mapping's
+    /// fixed offset drifts away from the true one at the clocks' rate difference).
+    fn live_offset_now(&self) -> Option<f64> {
+        if self.same_clock {
+            return Some(0.0);
+        }
         clock::lock(&self.clock)
             .estimate
             .map(|e| e.offset_at(rt_runtime::now_ns()))
+            .or(self.fixed_offset_ns)
     }
 
     pub fn wants(&self, topic: Topic) -> bool {
@@ -173,7 +183,7 @@ impl Incoming {
             }
         });
         // Before the first estimate the transit is the raw stamp difference.
-        let offset = self.offset_now().unwrap_or(0.0);
+        let offset = self.live_offset_now().unwrap_or(0.0);
         let mut counts = self.counts();
         let c = counts.entry(topic).or_default();
         match checked {
@@ -334,6 +344,7 @@ pub fn publish_incoming(
     let _ = ready.send(());
     let run_id = env.run_id();
     let mut wake = vec![false; ports.len()];
+    let mut pass: Vec<(u64, usize, Vec<u8>)> = Vec::with_capacity(64);
     while !stop.is_set() {
         // The timeout only bounds how late the stop is seen.
         let _ = woken.recv_timeout(Duration::from_millis(50));
@@ -342,31 +353,43 @@ pub fn publish_incoming(
         // woken by the IMU must find the fix there, as on one host.
         // One offset for the pass; none known yet across hosts: the frames cannot be judged
         // on this clock and are dropped (counted).
-        let offset = incoming.offset_now();
+        let offset = incoming.map_offset_now();
         // One clock: the stamps cross as they are.
         let map = offset.filter(|_| !incoming.same_clock).map(peer_to_local);
-        for (i, port) in ports.iter_mut().enumerate() {
-            let mut c = TopicCounts::default();
+        let mut c: Vec<TopicCounts> = vec![TopicCounts::default(); ports.len()];
+        // Every topic's pending frames, published in the order their sender published them
+        // (the message's own publish_ns): each gets this host's publication instant, and the
+        // controller's estimator merges GPS, IMU and barometer by it.
+        pass.clear();
+        for (i, cs) in c.iter_mut().enumerate() {
             while let Some(bytes) = incoming.slots[i].take() {
                 if offset.is_none() {
-                    c.unsynced += 1;
+                    cs.unsynced += 1;
                     continue;
                 }
-                wake[i] |= port.publish(
-                    &bytes,
-                    run_id,
-                    map.as_ref().map(|m| m as &dyn Fn(u64) -> u64),
-                    &mut c,
-                );
+                pass.push((frame::message_publish_ns(&bytes).unwrap_or(0), i, bytes));
             }
-            // Merged after publishing: a Zenoh callback never waits on a local publish.
-            let mut counts = incoming.counts();
-            let t = counts.entry(incoming.topics[i]).or_default();
-            t.published += c.published;
-            t.send_errors += c.send_errors;
-            t.unsynced += c.unsynced;
-            t.refused.add(&c.refused);
         }
+        // Stable: a topic's own frames keep their arrival order.
+        pass.sort_by_key(|(p, _, _)| *p);
+        for (_, i, bytes) in pass.drain(..) {
+            wake[i] |= ports[i].publish(
+                &bytes,
+                run_id,
+                map.as_ref().map(|m| m as &dyn Fn(u64) -> u64),
+                &mut c[i],
+            );
+        }
+        // Merged after publishing: a Zenoh callback never waits on a local publish.
+        let mut counts = incoming.counts();
+        for (i, cs) in c.iter().enumerate() {
+            let t = counts.entry(incoming.topics[i]).or_default();
+            t.published += cs.published;
+            t.send_errors += cs.send_errors;
+            t.unsynced += cs.unsynced;
+            t.refused.add(&cs.refused);
+        }
+        drop(counts);
         for (i, port) in ports.iter().enumerate() {
             if std::mem::take(&mut wake[i]) {
                 port.notify();

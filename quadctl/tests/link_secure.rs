@@ -3,10 +3,10 @@
 //! command the motors (`quad-probe`). The plant side creates the credentials on first use
 //! and the controller side, on the same machine, shares the directory: nothing is copied by
 //! hand. Refused, and shown by what each probe got:
-//! - no credentials (a TLS client with no certificate), and plain TCP to the TLS port;
-//! - credentials of another CA (`quadctl credentials` elsewhere);
-//! - the run's own CA but the plant's certificate (access control: that name may put only the
-//!   plant's topics, and the plant side grants it nothing).
+//! - no credentials (a TLS client with no certificate), and plain TCP to the TLS port: no link;
+//! - credentials of another CA (`quadctl credentials` elsewhere): no link (mutual TLS);
+//! - the run's own CA but the plant's certificate: a link, and nothing over it (access control:
+//!   the plant side grants that name nothing).
 //!
 //! And let in, as the check that the probe and the path work: the run's controller
 //! certificate sees the stream. Root only; addresses only inside the test's namespaces.
@@ -154,7 +154,8 @@ fn a_host_without_the_runs_credentials_can_neither_read_nor_command() {
 
     for ((what, _), r) in cases.iter().zip(&results) {
         eprintln!(
-            "{what}: received {}, offers {}, puts {} (session {})",
+            "{what}: links {}, received {}, offers {}, puts {} (session {})",
+            r["peers"],
             r["received"],
             r["offers"],
             r["puts_ok"],
@@ -169,6 +170,13 @@ fn a_host_without_the_runs_credentials_can_neither_read_nor_command() {
         assert_eq!(r["received"], 0, "{}: {r:#}", cases[i].0);
         assert_eq!(r["offers"], 0, "{}: {r:#}", cases[i].0);
     }
+    // Who refused: TLS refuses the link itself to the first three; the run's own CA signed the
+    // plant's certificate, so that link comes up and the access control refuses the rest.
+    for (i, r) in results.iter().enumerate().take(3) {
+        assert_eq!(r["peers"], 0, "{}: a link came up: {r:#}", cases[i].0);
+    }
+    assert_eq!(results[3]["peers"], 1, "{}: {:#}", cases[3].0, results[3]);
+    assert_eq!(results[4]["peers"], 1, "{}: {:#}", cases[4].0, results[4]);
     let ok = &results[4];
     assert!(
         ok["received"].as_u64().unwrap_or(0) > 100 && ok["offers"].as_u64().unwrap_or(0) > 0,

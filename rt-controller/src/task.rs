@@ -1036,14 +1036,16 @@ impl ControllerTask {
             }
             self.counters.law_resets = self.counters.law_resets.saturating_sub(1);
         }
-        // A measurement of this instant, or the last one held (none came for it).
+        // A measurement of this instant (stamped within the tolerance of it, either side), or
+        // one of another held for it: an older one (none came for this instant) or a newer one
+        // (instants caught up on the first sample, at the start or after a backlog).
         let sampled = match self.cfg.source {
             MeasurementSource::Estimator => true,
             MeasurementSource::Truth => self.newest_measured.is_some_and(|n| {
-                n.header.stamp_ns.saturating_add(INSTANT_TOLERANCE_NS)
-                    >= self
-                        .start_ns
-                        .saturating_add(j.saturating_mul(self.period_ns))
+                let instant = self
+                    .start_ns
+                    .saturating_add(j.saturating_mul(self.period_ns));
+                n.header.stamp_ns.abs_diff(instant) <= INSTANT_TOLERANCE_NS
             }),
         };
         if !sampled {

@@ -53,6 +53,9 @@ struct ProbeReport {
     tls: bool,
     session_opened: bool,
     session_error: Option<String>,
+    /// Peers a link was established with (TLS handshake done, if TLS): 0 when the other side
+    /// refused the link itself, 1 when it let the link up and its access control decides.
+    peers: usize,
     /// Samples received on quad/<vehicle>/**.
     received: u64,
     /// Replies to the session query (the run's offer: its id, scenario, controller).
@@ -114,6 +117,7 @@ fn probe(a: &Args) -> Result<ProbeReport> {
         tls: a.tls_dir.is_some(),
         session_opened: false,
         session_error: None,
+        peers: 0,
         received: 0,
         offers: 0,
         puts_ok: 0,
@@ -165,6 +169,7 @@ fn probe(a: &Args) -> Result<ProbeReport> {
                 Err(_) => report.puts_failed += 1,
             }
         }
+        report.peers = report.peers.max(session.info().peers_zid().wait().count());
         std::thread::sleep(Duration::from_millis(100));
     }
     drop(sub);

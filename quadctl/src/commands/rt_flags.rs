@@ -56,8 +56,9 @@ pub struct RtFlags {
     #[arg(long, value_enum)]
     pub trigger: Option<TriggerMode>,
     /// How long after its boundary the controller waits for an IMU sample before it runs
-    /// without it (µs) [scenario: realtime.imu_grace_us; default 2500]. The controller side
-    /// of a split run adds the link's one-way delay to it (docs/hil.md).
+    /// without it (µs) [scenario: realtime.imu_grace_us; default 2500]. On the controller side
+    /// of a split run, add the link's one-way delay to it yourself (docs/hil.md); the join
+    /// warns when the link looks slower than the grace allows.
     #[arg(long, value_parser = clap::value_parser!(u64).range(0..1_000_000))]
     pub imu_grace_us: Option<u64>,
     /// Time between starting the processes and the shared start instant (s) [default 1].

@@ -13,7 +13,7 @@ use rcgen::{
     KeyUsagePurpose,
 };
 use std::io::Write;
-use std::os::unix::fs::{DirBuilderExt, OpenOptionsExt};
+use std::os::unix::fs::{DirBuilderExt, MetadataExt, OpenOptionsExt, PermissionsExt};
 use std::path::{Path, PathBuf};
 
 /// `$XDG_CONFIG_HOME/quadctl/hil`, else `$HOME/.config/quadctl/hil`.
@@ -40,6 +40,9 @@ fn write_private(dir: &Path, name: &str, bytes: &[u8], mode: u32) -> Result<()> 
         .with_context(|| format!("{}", tmp.display()))?;
     f.write_all(bytes)
         .and_then(|_| f.sync_all())
+        .with_context(|| format!("{}", tmp.display()))?;
+    // The mode asked for whatever the umask (the supervisor runs under 077).
+    std::fs::set_permissions(&tmp, std::fs::Permissions::from_mode(mode))
         .with_context(|| format!("{}", tmp.display()))?;
     std::fs::rename(&tmp, dir.join(name)).with_context(|| format!("{}", dir.join(name).display()))
 }
@@ -117,15 +120,34 @@ pub fn ensure(dir: &Path, role: Role) -> Result<bool> {
     Ok(made)
 }
 
-/// Every file a side of `role` needs is in `dir`.
+/// Every file a side of `role` needs is in `dir`, and its key and the directory are the
+/// user's alone (as ssh insists): a key others can read is no credential.
 pub fn check(dir: &Path, role: Role) -> Result<()> {
     for f in needed(role) {
         if !dir.join(f).is_file() {
+            match role {
+                Role::Controller => bail!(
+                    "--credentials {}: {f} is missing. The controller side needs {} from the plant host's credentials directory (docs/hil.md, \"Credentials\")",
+                    dir.display(),
+                    needed(role).join(", ")
+                ),
+                Role::Plant => bail!(
+                    "--credentials {}: {f} is missing, though {CA_CERT} is there: an incomplete directory (remove it to have new credentials made, then copy the controller's part again)",
+                    dir.display()
+                ),
+            }
+        }
+    }
+    // SAFETY: no preconditions.
+    let uid = unsafe { libc::geteuid() };
+    for p in [dir.to_path_buf(), dir.join(key_file(role))] {
+        let m = std::fs::metadata(&p).with_context(|| format!("{}", p.display()))?;
+        if m.uid() != uid || m.mode() & 0o077 != 0 {
             bail!(
-                "--credentials {}: {f} is missing. The {} side needs {} from the plant host's credentials directory (docs/hil.md, \"Credentials\")",
-                dir.display(),
-                role.name(),
-                needed(role).join(", ")
+                "--credentials: {} is mode {:o}, owner uid {}: it must be this user's ({uid}) and closed to others (chmod 700 on the directory, 600 on the keys)",
+                p.display(),
+                m.mode() & 0o777,
+                m.uid()
             );
         }
     }
@@ -135,7 +157,18 @@ pub fn check(dir: &Path, role: Role) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use std::os::unix::fs::PermissionsExt;
+
+    #[test]
+    fn a_key_others_can_read_is_refused() {
+        let d = tempfile::tempdir().expect("tempdir");
+        let dir = d.path().join("hil");
+        create(&dir).expect("created");
+        let key = dir.join("controller.key");
+        std::fs::set_permissions(&key, std::fs::Permissions::from_mode(0o644)).expect("chmod");
+        let e = format!("{:#}", check(&dir, Role::Controller).expect_err("open key"));
+        assert!(e.contains("controller.key") && e.contains("644"), "{e}");
+        check(&dir, Role::Plant).expect("the plant's key is still closed");
+    }
 
     #[test]
     fn the_plant_side_creates_owner_only_keys_and_the_controller_side_finds_them() {

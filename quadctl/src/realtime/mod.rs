@@ -60,8 +60,6 @@ pub struct Split {
 }
 
 impl Split {
-    /// The values checked as the bridge will read them: an error names the flag, the value
-    /// and what is allowed.
     /// The credentials directory when the endpoints are TLS (None: a plain link).
     pub fn tls_dir(&self) -> Result<Option<std::path::PathBuf>> {
         if !self
@@ -78,6 +76,8 @@ impl Split {
         }
     }
 
+    /// The values checked as the bridge will read them: an error names the flag, the value
+    /// and what is allowed.
     pub fn validate(&self) -> Result<()> {
         bridge::key::VehicleId::new(&self.vehicle)
             .map_err(|e| anyhow::anyhow!("--vehicle = {:?}: {e}", self.vehicle))?;
