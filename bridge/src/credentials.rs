@@ -13,6 +13,7 @@
 //! | `plant.pem`, `plant.key` | the plant side |
 //! | `controller.pem`, `controller.key` | the controller side |
 
+use crate::endpoint::{Endpoint, Protocol};
 use crate::key::{key_expr, VehicleId};
 use crate::role::Role;
 use std::path::Path;
@@ -45,6 +46,25 @@ pub fn common_name(role: Role) -> &'static str {
 /// The files a host of `role` needs.
 pub fn needed(role: Role) -> [&'static str; 3] {
     [CA_CERT, cert_file(role), key_file(role)]
+}
+
+/// Whether a side's link is TLS: every endpoint `tls/` (true) or none (false). A mix is
+/// refused: a plain link beside a TLS one would bypass the credentials.
+pub fn uses_tls<'a>(endpoints: impl IntoIterator<Item = &'a Endpoint>) -> Result<bool, String> {
+    let (mut tls, mut all) = (0, 0);
+    for e in endpoints {
+        all += 1;
+        tls += usize::from(e.protocol == Protocol::Tls);
+    }
+    if tls > 0 && tls != all {
+        return Err("--listen / --connect: either every endpoint is tls/ or none is (a plain link beside a TLS one would bypass the credentials)".into());
+    }
+    Ok(tls > 0)
+}
+
+/// The first file a side of `role` needs that `dir` lacks.
+pub fn missing(dir: &Path, role: Role) -> Option<&'static str> {
+    needed(role).into_iter().find(|f| !dir.join(f).is_file())
 }
 
 /// The other side.
@@ -126,6 +146,18 @@ pub fn zenoh_entries(dir: &Path, role: Role, vehicle: &VehicleId) -> Vec<(String
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_link_is_all_tls_or_none() {
+        let e = |v: &str| Endpoint::parse("--listen", v).expect("endpoint");
+        let (t, u) = (e("tls/0.0.0.0:7447"), e("udp/0.0.0.0:7448"));
+        assert_eq!(uses_tls([&t, &t]), Ok(true));
+        assert_eq!(uses_tls([&u]), Ok(false));
+        assert_eq!(uses_tls([]), Ok(false));
+        assert!(uses_tls([&t, &u])
+            .expect_err("a mix")
+            .contains("every endpoint is tls/ or none"));
+    }
 
     #[test]
     fn each_side_may_put_only_its_own_topics() {

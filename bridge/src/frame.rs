@@ -164,8 +164,6 @@ pub fn topic_of(h: &FrameHeader) -> Option<Topic> {
     Topic::ALL.get(h.topic as usize).copied()
 }
 
-/// The message of a frame of topic `M::TOPIC`, every check passed: format, layout, run, topic,
-/// length, and the message's own validation against `run_id`.
 /// The `publish_ns` of the message a frame carries (every message starts with its
 /// [`msgs::Header`]: run id, sequence, stamp, publish), without decoding the rest; None for a
 /// frame too short to hold it.
@@ -175,6 +173,8 @@ pub fn message_publish_ns(bytes: &[u8]) -> Option<u64> {
     Some(u64::from_ne_bytes(b))
 }
 
+/// The message of a frame of topic `M::TOPIC`, every check passed: format, layout, run, topic,
+/// length, and the message's own validation against `run_id`.
 pub fn decode<M: Message + Pod>(bytes: &[u8], run_id: u64) -> Result<(FrameHeader, M), FrameError> {
     let h = header(bytes, run_id)?;
     let want_index = topic_index(M::TOPIC);

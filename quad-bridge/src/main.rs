@@ -31,17 +31,12 @@ use bridge::role::{Relay, Role};
 use clap::Parser;
 use msgs::Role as IpcRole;
 use ports::{Incoming, Outgoing, TopicCounts};
+use quad_bridge::{peer_config, RoleArg};
 use rt_runtime::process::{exit, ChildArgs, StopFlag};
 use std::collections::BTreeMap;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 use zenoh::Wait;
-
-#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
-enum RoleArg {
-    Controller,
-    Plant,
-}
 
 #[derive(Parser, Debug)]
 #[command(name = "quad-bridge", about = "One side of a split run over Zenoh")]
@@ -92,64 +87,26 @@ struct Args {
 /// The TLS set-up of `endpoints` with `tls_dir`: every endpoint TLS and the files there, or none
 /// and no directory.
 fn check_tls(endpoints: &[Endpoint], tls_dir: Option<&std::path::Path>, role: Role) -> Result<()> {
-    use bridge::endpoint::Protocol;
-    let tls = endpoints
-        .iter()
-        .filter(|e| e.protocol == Protocol::Tls)
-        .count();
+    let tls = bridge::credentials::uses_tls(endpoints).map_err(anyhow::Error::msg)?;
     match tls_dir {
-        None if tls > 0 => anyhow::bail!(
+        None if tls => anyhow::bail!(
             "tls/ endpoints need the run's credentials (--tls-dir DIR; `quadctl run` passes its --credentials)"
         ),
+        Some(d) if !tls => anyhow::bail!(
+            "--tls-dir {}: every endpoint must then be tls/ (a plain link would bypass the credentials)",
+            d.display()
+        ),
+        Some(d) => match bridge::credentials::missing(d, role) {
+            Some(f) => anyhow::bail!(
+                "--tls-dir {}: {f} is missing (the {} side needs {}; copy them from the host that created the credentials, see docs/hil.md)",
+                d.display(),
+                role.name(),
+                bridge::credentials::needed(role).join(", ")
+            ),
+            None => Ok(()),
+        },
         None => Ok(()),
-        Some(d) => {
-            if tls != endpoints.len() {
-                anyhow::bail!(
-                    "--tls-dir {}: every endpoint must then be tls/ (a plain link would bypass the credentials)",
-                    d.display()
-                );
-            }
-            for f in bridge::credentials::needed(role) {
-                if !d.join(f).is_file() {
-                    anyhow::bail!(
-                        "--tls-dir {}: {f} is missing (the {} side needs {}; copy them from the host that created the credentials, see docs/hil.md)",
-                        d.display(),
-                        role.name(),
-                        bridge::credentials::needed(role).join(", ")
-                    );
-                }
-            }
-            Ok(())
-        }
     }
-}
-
-fn config(
-    listen: &[Endpoint],
-    connect: &[Endpoint],
-    tls: Option<(&std::path::Path, Role, &VehicleId)>,
-) -> Result<zenoh::Config> {
-    let mut c = zenoh::Config::default();
-    let list = |e: &[Endpoint]| {
-        serde_json::to_string(&e.iter().map(|e| e.to_string()).collect::<Vec<_>>())
-            .unwrap_or_else(|_| "[]".into())
-    };
-    let set = |c: &mut zenoh::Config, k: &str, v: &str| {
-        c.insert_json5(k, v)
-            .map_err(|e| anyhow::anyhow!("zenoh config {k} = {v}: {e}"))
-    };
-    set(&mut c, "mode", r#""peer""#)?;
-    set(&mut c, "listen/endpoints", &list(listen))?;
-    set(&mut c, "connect/endpoints", &list(connect))?;
-    // Only the endpoints named: no multicast scouting, no gossip to other locators.
-    set(&mut c, "scouting/multicast/enabled", "false")?;
-    set(&mut c, "scouting/gossip/enabled", "false")?;
-    if let Some((dir, role, vehicle)) = tls {
-        for (k, v) in bridge::credentials::zenoh_entries(dir, role, vehicle) {
-            set(&mut c, &k, &v)?;
-        }
-    }
-    Ok(c)
 }
 
 fn main() {
@@ -191,10 +148,7 @@ fn run(a: Args) -> Result<()> {
     if let Err(code) = rt_runtime::process::prepare_process(&a.child) {
         std::process::exit(code);
     }
-    let role = match a.role {
-        RoleArg::Controller => Role::Controller,
-        RoleArg::Plant => Role::Plant,
-    };
+    let role = Role::from(a.role);
     let vehicle = VehicleId::new(&a.vehicle)?;
     let listen = a
         .listen
@@ -235,8 +189,12 @@ fn run(a: Args) -> Result<()> {
     }
     let all: Vec<Endpoint> = listen.iter().chain(&connect).cloned().collect();
     check_tls(&all, a.tls_dir.as_deref(), role)?;
-    let tls = a.tls_dir.as_deref().map(|d| (d, role, &vehicle));
-    let session = zenoh::open(config(&listen, &connect, tls)?)
+    let tls = a
+        .tls_dir
+        .as_deref()
+        .map(|d| bridge::credentials::zenoh_entries(d, role, &vehicle))
+        .unwrap_or_default();
+    let session = zenoh::open(peer_config(&listen, &connect, tls)?)
         .wait()
         .map_err(|e| anyhow::anyhow!("opening the zenoh session: {e}"))?;
     let clock_state = clock::SharedClock::default();

@@ -345,6 +345,7 @@ pub fn publish_incoming(
     let run_id = env.run_id();
     let mut wake = vec![false; ports.len()];
     let mut pass: Vec<(u64, usize, Vec<u8>)> = Vec::with_capacity(64);
+    let mut c = vec![TopicCounts::default(); ports.len()];
     while !stop.is_set() {
         // The timeout only bounds how late the stop is seen.
         let _ = woken.recv_timeout(Duration::from_millis(50));
@@ -356,7 +357,7 @@ pub fn publish_incoming(
         let offset = incoming.map_offset_now();
         // One clock: the stamps cross as they are.
         let map = offset.filter(|_| !incoming.same_clock).map(peer_to_local);
-        let mut c: Vec<TopicCounts> = vec![TopicCounts::default(); ports.len()];
+        c.fill(TopicCounts::default());
         // Every topic's pending frames, published in the order their sender published them
         // (the message's own publish_ns): each gets this host's publication instant, and the
         // controller's estimator merges GPS, IMU and barometer by it.

@@ -177,7 +177,7 @@ fn topics_cross_between_two_hosts_and_another_run_is_refused() {
     assert!(motors > 0, "no motor command crossed back");
     // Bit for bit, in order, from this run only; but `publish_ns`, which is the bridge's
     // publication on this side (a data-triggered reader's lateness runs from there).
-    let t_start = now_ns_test();
+    let t_start = rt_runtime::now_ns();
     for w in got.windows(2) {
         assert!(
             w[1].header.seq > w[0].header.seq,
@@ -246,15 +246,4 @@ fn topics_cross_between_two_hosts_and_another_run_is_refused() {
         imu_in["gaps"],
         imu_in["refused"]["run_id"]
     );
-}
-
-/// CLOCK_MONOTONIC (ns), the clock the bridge stamps its publications on.
-fn now_ns_test() -> u64 {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: a valid timespec to write into.
-    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
-    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
 }

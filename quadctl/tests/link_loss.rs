@@ -10,7 +10,7 @@
 
 mod common;
 
-use common::netns::{events, mono_ns, wait_for_plant_side, NetnsPair, ADDR_A};
+use common::netns::{events, wait_for_plant_side, NetnsPair, ADDR_A};
 use common::{json, serial, short_scenario, text};
 use std::time::{Duration, Instant};
 
@@ -55,16 +55,16 @@ fn a_one_second_link_cut_is_a_fault_both_sides_ride_out() {
     // Down at scenario time 7 s for 1 s (the same clock: no time namespace here), while the
     // vehicle is still flying the x step of 5 s: the plant hovers it blind for that second.
     let cut_at = t0 + 7_000_000_000;
-    while mono_ns() < cut_at {
+    while rt_runtime::now_ns() < cut_at {
         std::thread::sleep(Duration::from_millis(5));
     }
-    let down_before = mono_ns();
+    let down_before = rt_runtime::now_ns();
     net.link(false);
-    let down_after = mono_ns();
+    let down_after = rt_runtime::now_ns();
     std::thread::sleep(Duration::from_secs(1));
-    let up_before = mono_ns();
+    let up_before = rt_runtime::now_ns();
     net.link(true);
-    let up_after = mono_ns();
+    let up_after = rt_runtime::now_ns();
     let co =
         c.0.take()
             .expect("child")

@@ -7,7 +7,7 @@
 
 mod common;
 
-use common::netns::{wait_for_file, NetnsPair, Side, ADDR_A};
+use common::netns::{wait_for_plant_side, NetnsPair, Side, ADDR_A};
 use common::{json, serial, short_scenario, text};
 use serde_json::Value;
 use std::path::Path;
@@ -84,15 +84,12 @@ fn a_split_run_across_shifted_clocks_flies_as_one_host_and_measures_the_offset()
             (format!("tcp/127.0.0.1:{port}"), Some(port))
         }
     };
-    let in_ns = |ns: Option<&str>, program: &Path| match ns {
-        Some(ns) => {
-            let mut c = Command::new("ip");
-            c.args(["netns", "exec", ns]).arg(program);
-            c
-        }
-        None => Command::new(program),
+    // In namespace a or b of the pair, or here.
+    let in_ns = |side: fn(&NetnsPair) -> &str| match &net {
+        Some(n) => n.exec(side(n), &q),
+        None => Command::new(&q),
     };
-    let plant_side = in_ns(net.as_ref().map(|n| n.a.as_str()), &q)
+    let plant_side = in_ns(|n| &n.a)
         .args(common::plant_side_args(&scen, &plant, &endpoint))
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
@@ -101,15 +98,7 @@ fn a_split_run_across_shifted_clocks_flies_as_one_host_and_measures_the_offset()
     let mut plant_side = Side(Some(plant_side));
     match port {
         Some(port) => wait_listening(port),
-        None => {
-            // The listener is up once the offer is written (the bridge opens its session first).
-            wait_for_file(
-                &plant.join("proc/session.offer.json"),
-                Duration::from_secs(60),
-                "the plant side",
-            );
-            std::thread::sleep(Duration::from_millis(500));
-        }
+        None => wait_for_plant_side(&plant),
     }
     let shifted = time_namespaces();
     let mut c = if shifted {
@@ -125,7 +114,7 @@ fn a_split_run_across_shifted_clocks_flies_as_one_host_and_measures_the_offset()
         c
     } else {
         eprintln!("no time namespaces here (not root?): both sides share one clock; the offset is checked against 0");
-        in_ns(net.as_ref().map(|n| n.b.as_str()), &q)
+        in_ns(|n| &n.b)
     };
     let o = c
         .args(common::controller_side_args(&ctrl, &endpoint))

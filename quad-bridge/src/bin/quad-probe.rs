@@ -10,17 +10,12 @@ use bridge::endpoint::Endpoint;
 use bridge::key::VehicleId;
 use bridge::role::Role;
 use clap::Parser;
+use quad_bridge::{peer_config, RoleArg};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 use zenoh::query::{ConsolidationMode, QueryTarget};
 use zenoh::Wait;
-
-#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
-enum AsArg {
-    Controller,
-    Plant,
-}
 
 #[derive(Parser, Debug)]
 #[command(
@@ -38,7 +33,7 @@ struct Args {
     tls_dir: Option<std::path::PathBuf>,
     /// Which side's certificate to present from --tls-dir.
     #[arg(long = "as", value_enum, default_value = "controller")]
-    as_role: AsArg,
+    as_role: RoleArg,
     /// How long to listen (s).
     #[arg(long, default_value_t = 3.0)]
     seconds: f64,
@@ -86,32 +81,17 @@ fn probe(a: &Args) -> Result<ProbeReport> {
             a.seconds
         );
     }
-    let role = match a.as_role {
-        AsArg::Controller => Role::Controller,
-        AsArg::Plant => Role::Plant,
-    };
-    let mut c = zenoh::Config::default();
-    let mut set = |k: &str, v: &str| {
-        c.insert_json5(k, v)
-            .map_err(|e| anyhow::anyhow!("zenoh config {k} = {v}: {e}"))
-    };
-    set("mode", r#""peer""#)?;
-    set(
-        "connect/endpoints",
-        &serde_json::to_string(&[ep.to_string()])?,
-    )?;
-    set("listen/endpoints", "[]")?;
-    set("scouting/multicast/enabled", "false")?;
-    set("scouting/gossip/enabled", "false")?;
-    if let Some(d) = &a.tls_dir {
-        for (k, v) in bridge::credentials::zenoh_entries(d, role, &vehicle) {
-            // The probe is no side of the run: it presents the certificate, and lets Zenoh's
-            // own access control be the other side's.
-            if k != "access_control" {
-                set(&k, &v)?;
-            }
-        }
-    }
+    let role = Role::from(a.as_role);
+    // The probe is no side of the run: it presents the certificate, and lets the other side's
+    // access control decide.
+    let tls = a
+        .tls_dir
+        .as_deref()
+        .map(|d| bridge::credentials::zenoh_entries(d, role, &vehicle))
+        .unwrap_or_default()
+        .into_iter()
+        .filter(|(k, _)| k != "access_control");
+    let c = peer_config(&[], std::slice::from_ref(&ep), tls)?;
     let mut report = ProbeReport {
         connect: ep.to_string(),
         tls: a.tls_dir.is_some(),

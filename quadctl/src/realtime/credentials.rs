@@ -123,19 +123,17 @@ pub fn ensure(dir: &Path, role: Role) -> Result<bool> {
 /// Every file a side of `role` needs is in `dir`, and its key and the directory are the
 /// user's alone (as ssh insists): a key others can read is no credential.
 pub fn check(dir: &Path, role: Role) -> Result<()> {
-    for f in needed(role) {
-        if !dir.join(f).is_file() {
-            match role {
-                Role::Controller => bail!(
-                    "--credentials {}: {f} is missing. The controller side needs {} from the plant host's credentials directory (docs/hil.md, \"Credentials\")",
-                    dir.display(),
-                    needed(role).join(", ")
-                ),
-                Role::Plant => bail!(
-                    "--credentials {}: {f} is missing, though {CA_CERT} is there: an incomplete directory (remove it to have new credentials made, then copy the controller's part again)",
-                    dir.display()
-                ),
-            }
+    if let Some(f) = bridge::credentials::missing(dir, role) {
+        match role {
+            Role::Controller => bail!(
+                "--credentials {}: {f} is missing. The controller side needs {} from the plant host's credentials directory (docs/hil.md, \"Credentials\")",
+                dir.display(),
+                needed(role).join(", ")
+            ),
+            Role::Plant => bail!(
+                "--credentials {}: {f} is missing, though {CA_CERT} is there: an incomplete directory (remove it to have new credentials made, then copy the controller's part again)",
+                dir.display()
+            ),
         }
     }
     // SAFETY: no preconditions.

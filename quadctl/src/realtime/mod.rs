@@ -60,14 +60,17 @@ pub struct Split {
 }
 
 impl Split {
+    /// `--listen` and `--connect` parsed, in that order (an error names the flag and value).
+    fn endpoints(&self) -> Result<Vec<bridge::endpoint::Endpoint>> {
+        let parse = |flag: &str, v: &String| bridge::endpoint::Endpoint::parse(flag, v);
+        let listen = self.listen.iter().map(|v| parse("--listen", v));
+        let connect = self.connect.iter().map(|v| parse("--connect", v));
+        Ok(listen.chain(connect).collect::<Result<_, _>>()?)
+    }
+
     /// The credentials directory when the endpoints are TLS (None: a plain link).
     pub fn tls_dir(&self) -> Result<Option<std::path::PathBuf>> {
-        if !self
-            .listen
-            .iter()
-            .chain(&self.connect)
-            .any(|v| v.starts_with("tls/"))
-        {
+        if !bridge::credentials::uses_tls(&self.endpoints()?).map_err(anyhow::Error::msg)? {
             return Ok(None);
         }
         match self.credentials.clone().or_else(credentials::default_dir) {
@@ -81,22 +84,8 @@ impl Split {
     pub fn validate(&self) -> Result<()> {
         bridge::key::VehicleId::new(&self.vehicle)
             .map_err(|e| anyhow::anyhow!("--vehicle = {:?}: {e}", self.vehicle))?;
-        for v in &self.listen {
-            bridge::endpoint::Endpoint::parse("--listen", v)?;
-        }
-        for v in &self.connect {
-            bridge::endpoint::Endpoint::parse("--connect", v)?;
-        }
-        let tls = self
-            .listen
-            .iter()
-            .chain(&self.connect)
-            .filter(|v| v.starts_with("tls/"))
-            .count();
-        if tls > 0 && tls != self.listen.len() + self.connect.len() {
-            bail!("--listen / --connect: either every endpoint is tls/ or none is (a plain link beside a TLS one would bypass the credentials)");
-        }
-        if tls == 0 {
+        let tls = bridge::credentials::uses_tls(&self.endpoints()?).map_err(anyhow::Error::msg)?;
+        if !tls {
             if let Some(d) = &self.credentials {
                 bail!(
                     "--credentials {}: only with tls/ endpoints (the credentials secure a TLS link)",
