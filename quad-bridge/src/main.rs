@@ -55,7 +55,8 @@ struct Args {
     /// Zenoh endpoints to connect to (repeatable), e.g. tcp/10.0.0.2:7447.
     #[arg(long)]
     connect: Vec<String>,
-    /// How often the local topics are polled (µs).
+    /// How often the local topics that do not notify are polled (µs); the others (IMU, truth,
+    /// measurement) leave as they are published.
     #[arg(long, default_value_t = 100)]
     poll_us: u64,
     /// Both sides read the same clock (one host): relay stamps unmapped.
@@ -337,7 +338,7 @@ fn run(a: Args) -> Result<()> {
                 false
             }
         });
-        std::thread::sleep(poll);
+        outgoing.wait(poll);
     }
     let in_counts = match publisher_thread.join() {
         Ok(Ok(c)) => c,

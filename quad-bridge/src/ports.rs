@@ -9,13 +9,15 @@ use bridge::latest::Latest;
 use bridge::restamp::{peer_to_local, Restamp};
 use hdrhistogram::Histogram;
 use msgs::iceoryx2::node::Node;
+use msgs::iceoryx2::port::listener::Listener;
 use msgs::iceoryx2::port::notifier::Notifier;
 use msgs::iceoryx2::port::publisher::Publisher;
 use msgs::iceoryx2::port::subscriber::Subscriber;
+use msgs::iceoryx2::prelude::FileDescriptorBased;
 use msgs::{
-    notifier, open_event, open_service, publisher, subscriber, BaroSample, ControllerTelemetry,
-    CycleRecord, GpsSample, ImuSample, Message, MotorCommand, RunEnv, ServiceNames,
-    StateMeasurement, Topic, Transport, TruthState,
+    listener, notifier, open_event, open_service, publisher, subscriber, BaroSample,
+    ControllerTelemetry, CycleRecord, GpsSample, ImuSample, Message, MotorCommand, RunEnv,
+    ServiceNames, StateMeasurement, Topic, Transport, TruthState,
 };
 use rt_runtime::process::StopFlag;
 use rt_runtime::HistogramSummary;
@@ -470,6 +472,10 @@ fn local_sub<M: Message + bytemuck::Pod>(
 pub struct Outgoing {
     subs: Vec<Box<dyn LocalDrain>>,
     buf: Vec<u8>,
+    /// The events of the sent topics whose publishers notify: the bridge sleeps on them (an
+    /// IMU sample leaves when it is published, not at the next poll).
+    listeners: Vec<Listener<Transport>>,
+    fds: Vec<libc::pollfd>,
 }
 
 impl Outgoing {
@@ -478,13 +484,59 @@ impl Outgoing {
         names: &ServiceNames,
         topics: impl Iterator<Item = Topic>,
     ) -> Result<Self> {
+        let topics: Vec<Topic> = topics.collect();
         let subs = topics
-            .map(|t| -> Result<Box<dyn LocalDrain>> { by_topic!(t, local_sub(node, names)) })
+            .iter()
+            .map(|&t| -> Result<Box<dyn LocalDrain>> { by_topic!(t, local_sub(node, names)) })
             .collect::<Result<Vec<_>>>()?;
+        let listeners = topics
+            .iter()
+            .filter(|t| notifies(**t))
+            .map(|&t| Ok(listener(&open_event(node, names, t)?)?))
+            .collect::<Result<Vec<_>>>()?;
+        let fds = listeners
+            .iter()
+            .map(|l| libc::pollfd {
+                // SAFETY: the listener's own descriptor, alive as long as the listener (both
+                // are this struct's).
+                fd: unsafe { l.file_descriptor().native_handle() },
+                events: libc::POLLIN,
+                revents: 0,
+            })
+            .collect();
         Ok(Self {
             subs,
             buf: Vec::with_capacity(1024),
+            listeners,
+            fds,
         })
+    }
+
+    /// Sleeps until a notifying topic is published or `timeout` has passed (the topics that
+    /// do not notify are polled at that rate), and consumes the events.
+    pub fn wait(&mut self, timeout: Duration) {
+        if self.fds.is_empty() {
+            std::thread::sleep(timeout);
+            return;
+        }
+        let ts = libc::timespec {
+            tv_sec: timeout.as_secs() as libc::time_t,
+            tv_nsec: timeout.subsec_nanos() as libc::c_long,
+        };
+        // SAFETY: `fds` is a valid array of pollfd of its length, ts a valid timespec, no
+        // signal mask change. A signal or an error ends the wait early: the caller drains and
+        // waits again.
+        unsafe {
+            libc::ppoll(
+                self.fds.as_mut_ptr(),
+                self.fds.len() as libc::nfds_t,
+                &ts,
+                std::ptr::null(),
+            )
+        };
+        for l in &self.listeners {
+            let _ = l.try_wait(|_| {});
+        }
     }
 
     /// Sends every sample received since the last call; `send(topic, frame)` says whether it

@@ -304,3 +304,63 @@ fn quick_bench_produces_every_figure() {
         assert!(body.contains("Total count"), "{name} is no percentile file");
     }
 }
+
+/// `quadctl bench --bridge --quick` (issue 15): both paths measured message by message, every
+/// message accounted for (arrived or lost), the percentile files written, cyclictest beside
+/// them when installed. As root, across a veth pair between two namespaces.
+#[test]
+fn bridge_bench_measures_both_paths_and_accounts_for_every_message() {
+    let quadctl = PathBuf::from(env!("CARGO_BIN_EXE_quadctl"));
+    let dir = tempfile::tempdir().expect("tempdir");
+    let out = dir.path().join("bridge");
+    let o = Command::new(&quadctl)
+        .args(["bench", "--bridge", "--quick", "--out"])
+        .arg(&out)
+        .output()
+        .expect("quadctl bench --bridge runs");
+    let printed = String::from_utf8_lossy(&o.stdout).into_owned();
+    assert!(
+        o.status.success(),
+        "quadctl bench --bridge: {}\n{printed}{}",
+        o.status,
+        String::from_utf8_lossy(&o.stderr)
+    );
+    eprintln!("{printed}");
+    let text = std::fs::read_to_string(out.join("bridge.json")).expect("bridge.json");
+    let r: Value = serde_json::from_str(&text).expect("bridge.json is JSON");
+    let n = get(&r, "messages_per_path").as_u64().expect("count");
+    for path in ["zenoh", "udp"] {
+        let s = get(&r, &format!("{path}.one_way"));
+        summary(s, path);
+        let lost = get(&r, &format!("{path}.lost")).as_u64().expect("lost");
+        assert_eq!(s["count"].as_u64().unwrap_or(0) + lost, n, "{path}: {r:#}");
+        // A clean veth pair (or loopback) loses nothing; a lost message here is a fault of
+        // the path, not noise.
+        assert!(lost * 100 <= n, "{path}: {lost} of {n} lost: {r:#}");
+    }
+    ratios(get(&r, "ratio_zenoh_over_udp"), "ratio");
+    for f in ["bridge-zenoh.hgrm", "bridge-udp.hgrm"] {
+        let t = std::fs::read_to_string(out.join(f)).expect(f);
+        assert!(t.lines().count() > 5, "{f}:\n{t}");
+    }
+    // SAFETY: no preconditions.
+    if unsafe { libc::geteuid() } == 0 {
+        assert!(
+            get(&r, "link").as_str().unwrap_or("").starts_with("veth"),
+            "{r:#}"
+        );
+    }
+    if which_cyclictest() {
+        summary(get(&r, "cyclictest_1khz.summary_us"), "cyclictest");
+    }
+    assert!(printed.contains("plain UDP relay"), "{printed}");
+}
+
+fn which_cyclictest() -> bool {
+    Command::new("cyclictest")
+        .arg("--help")
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .status()
+        .is_ok()
+}

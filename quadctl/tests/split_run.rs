@@ -120,12 +120,7 @@ fn a_split_run_across_shifted_clocks_flies_as_one_host_and_measures_the_offset()
         .args(common::controller_side_args(&ctrl, &endpoint))
         .output()
         .expect("the controller side runs");
-    let p = plant_side
-        .take()
-        .wait_with_output()
-        .expect("the plant side ends");
-    assert!(o.status.success(), "controller side: {}", text(&o));
-    assert!(p.status.success(), "plant side: {}", text(&p));
+    plant_side.both_succeeded(&o);
 
     // One run: both sides carry the same id, and each recorded the whole vehicle.
     let (tp, tc) = (

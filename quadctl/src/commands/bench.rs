@@ -39,6 +39,46 @@ pub struct BenchArgs {
     /// The `quad-bench` child binary; default: next to this executable, else on PATH.
     #[arg(long)]
     pub quad_bench: Option<PathBuf>,
+    /// Only the bridge measurement (issue 15): one-way latency iceoryx2 -> Zenoh -> iceoryx2
+    /// through two quad-bridges across a veth pair (root; else loopback), against a plain UDP
+    /// relay of the same bytes, beside cyclictest. Writes bridge.json and bridge-*.hgrm.
+    #[arg(long, conflicts_with = "load")]
+    pub bridge: bool,
+}
+
+/// `--bridge`: the bridge measurement alone.
+fn bridge(a: &BenchArgs) -> Result<()> {
+    let exe = std::env::current_exe().context("cannot find the quadctl executable")?;
+    let bridge_bin = exe
+        .parent()
+        .map(|d| d.join("quad-bridge"))
+        .filter(|p| p.is_file())
+        .context("the quad-bridge binary is not next to quadctl: build it with `cargo build --release --workspace`")?;
+    report::prepare_out_dir(&a.out)?;
+    let cfg = quadctl::bridge_bench::BridgeBenchConfig {
+        quick: a.quick,
+        priority: a.priority,
+        cpu: a.cpu,
+        bridge_bin,
+        ipc_base: quadctl::realtime::setup::default_ipc_base(),
+    };
+    let out = quadctl::bridge_bench::run(&cfg)?;
+    report::write_atomic(
+        &a.out,
+        "bridge.json",
+        &serde_json::to_vec_pretty(&out.report)?,
+    )?;
+    for (stem, h) in &out.hists {
+        let name = format!("{stem}.hgrm");
+        report::write_atomic(&a.out, &name, bench::stats::percentile_text(h).as_bytes())?;
+    }
+    super::say(&format!(
+        "{}wrote {}/bridge.json and {} .hgrm files\n",
+        out.table,
+        a.out.display(),
+        out.hists.len()
+    ));
+    Ok(())
 }
 
 fn lockstep_outcome(scenario: &Scenario, i: usize) -> Result<LockstepOutcome, String> {
@@ -57,6 +97,9 @@ fn lockstep_outcome(scenario: &Scenario, i: usize) -> Result<LockstepOutcome, St
 }
 
 pub fn run(a: BenchArgs) -> Result<()> {
+    if a.bridge {
+        return bridge(&a);
+    }
     let quad_bench = match a.quad_bench {
         Some(p) => p,
         None => suite::default_quad_bench().context(

@@ -55,6 +55,11 @@ pub struct RunArgs {
     /// The vehicle's id on the network: quad/<vehicle>/<topic>.
     #[arg(long, default_value = "v0", requires = "role")]
     pub vehicle: String,
+    /// Fly a fleet: N vehicles, each its own plant, sensors and controller; vehicle i is v<i>
+    /// with seed + i in <out>/v<i>/, and fleet.json lists each. With --role, vehicle i's link
+    /// is the endpoints' port + i (both sides give the same --vehicles).
+    #[arg(long, conflicts_with = "vehicle")]
+    pub vehicles: Option<usize>,
     /// How long one side waits for the other before the run starts (s).
     #[arg(long, default_value_t = 120.0, requires = "role")]
     pub join_timeout: f64,
@@ -123,12 +128,30 @@ pub fn run(a: RunArgs) -> Result<()> {
     if let Some(b) = a.ipc_base {
         o.ipc_base = b;
     }
+    if let Some(n) = a.vehicles {
+        return fleet(&o, n);
+    }
     let outcome = realtime::run(&o)?;
     print!("{}", outcome.table);
     println!("wrote {}", outcome.out_dir.display());
     if let Some(sig) = outcome.interrupted_by {
         eprintln!("stopped by signal {sig}; the data recorded up to then is on disk");
         std::process::exit(128 + sig);
+    }
+    Ok(())
+}
+
+/// `--vehicles N`: the fleet's table, each failed vehicle's error, and a failure if any.
+fn fleet(o: &RunOptions, n: usize) -> Result<()> {
+    let f = realtime::fleet::run_fleet(o, n)?;
+    print!("{}", f.table);
+    println!("wrote {}", f.out_dir.display());
+    if let Some(sig) = f.interrupted_by {
+        eprintln!("stopped by signal {sig}; the data recorded up to then is on disk");
+        std::process::exit(128 + sig);
+    }
+    if f.failed() > 0 {
+        bail!("{} of {n} vehicles failed (fleet.json has why)", f.failed());
     }
     Ok(())
 }

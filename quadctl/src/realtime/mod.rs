@@ -8,6 +8,7 @@
 //! (a file-system scan: never in an RT loop).
 
 pub mod credentials;
+pub mod fleet;
 pub mod flight_log;
 pub mod foxglove;
 pub mod recorder;

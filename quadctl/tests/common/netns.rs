@@ -12,18 +12,9 @@ use std::sync::mpsc;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-pub fn is_root() -> bool {
-    // SAFETY: no preconditions.
-    unsafe { libc::geteuid() == 0 }
-}
+pub use quadctl::netns::is_root;
 
-fn ip(args: &[&str]) -> bool {
-    Command::new("ip")
-        .args(args)
-        .stderr(Stdio::null())
-        .status()
-        .is_ok_and(|s| s.success())
-}
+use quadctl::netns::ip;
 
 /// The plant side's address (namespace `a`) and the controller side's (namespace `b`).
 pub const ADDR_A: &str = "10.213.0.1";
@@ -276,6 +267,17 @@ impl Side {
     /// The child, for its end (once).
     pub fn take(&mut self) -> Child {
         self.0.take().expect("the side's child, taken once")
+    }
+
+    /// Waits for this (plant) side after the controller side's `ctrl` ended: both succeeded.
+    pub fn both_succeeded(&mut self, ctrl: &std::process::Output) {
+        let p = self.take().wait_with_output().expect("the plant side ends");
+        assert!(
+            ctrl.status.success(),
+            "controller side: {}",
+            super::text(ctrl)
+        );
+        assert!(p.status.success(), "plant side: {}", super::text(&p));
     }
 }
 
