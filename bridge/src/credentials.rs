@@ -13,7 +13,7 @@
 //! | `plant.pem`, `plant.key` | the plant side |
 //! | `controller.pem`, `controller.key` | the controller side |
 
-use crate::endpoint::{Endpoint, Protocol};
+use crate::endpoint::Endpoint;
 use crate::key::{key_expr, VehicleId};
 use crate::role::Role;
 use std::path::Path;
@@ -48,16 +48,17 @@ pub fn needed(role: Role) -> [&'static str; 3] {
     [CA_CERT, cert_file(role), key_file(role)]
 }
 
-/// Whether a side's link is TLS: every endpoint `tls/` (true) or none (false). A mix is
-/// refused: a plain link beside a TLS one would bypass the credentials.
+/// Whether a side's link is TLS: every endpoint `tls/` or `quic/` (TLS 1.3 over UDP: QUIC
+/// datagrams) (true) or none (false). A mix is refused: a plain link beside a TLS one would
+/// bypass the credentials.
 pub fn uses_tls<'a>(endpoints: impl IntoIterator<Item = &'a Endpoint>) -> Result<bool, String> {
     let (mut tls, mut all) = (0, 0);
     for e in endpoints {
         all += 1;
-        tls += usize::from(e.protocol == Protocol::Tls);
+        tls += usize::from(e.protocol.secured());
     }
     if tls > 0 && tls != all {
-        return Err("--listen / --connect: either every endpoint is tls/ or none is (a plain link beside a TLS one would bypass the credentials)".into());
+        return Err("--listen / --connect: either every endpoint is tls/ or quic/, or none is (a plain link beside a TLS one would bypass the credentials)".into());
     }
     Ok(tls > 0)
 }
@@ -156,7 +157,10 @@ mod tests {
         assert_eq!(uses_tls([]), Ok(false));
         assert!(uses_tls([&t, &u])
             .expect_err("a mix")
-            .contains("every endpoint is tls/ or none"));
+            .contains("every endpoint is tls/ or quic/, or none"));
+        let q = e("quic/0.0.0.0:7447");
+        assert_eq!(uses_tls([&q, &t]), Ok(true));
+        assert!(uses_tls([&q, &u]).is_err());
     }
 
     #[test]

@@ -4,13 +4,16 @@
 
 use std::fmt;
 
-pub const ALLOWED: &str = "tcp/<host>:<port>, tls/<host>:<port> or udp/<host>:<port>, port 1-65535";
+pub const ALLOWED: &str =
+    "tcp/<host>:<port>, tls/<host>:<port>, udp/<host>:<port> or quic/<host>:<port>, port 1-65535";
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Protocol {
     Tcp,
     Tls,
     Udp,
+    /// QUIC datagrams: UDP's behaviour (unreliable, no head-of-line blocking) with TLS 1.3.
+    Quic,
 }
 
 impl Protocol {
@@ -19,7 +22,13 @@ impl Protocol {
             Protocol::Tcp => "tcp",
             Protocol::Tls => "tls",
             Protocol::Udp => "udp",
+            Protocol::Quic => "quic",
         }
+    }
+
+    /// Whether the link carries the run's credentials (TLS: `tls/`, `quic/`).
+    pub fn secured(self) -> bool {
+        matches!(self, Protocol::Tls | Protocol::Quic)
     }
 }
 
@@ -51,6 +60,7 @@ impl Endpoint {
             "tcp" => Protocol::Tcp,
             "tls" => Protocol::Tls,
             "udp" => Protocol::Udp,
+            "quic" => Protocol::Quic,
             _ => return Err(err(&format!("unknown protocol {proto:?}"))),
         };
         let (host, port) = rest.rsplit_once(':').ok_or_else(|| err("no port"))?;
@@ -100,6 +110,7 @@ mod tests {
         for v in [
             "tcp/10.0.0.2:7447",
             "tls/pi.local:7448",
+            "quic/10.0.0.2:7447",
             "udp/[::1]:7447",
             "tcp/0.0.0.0:7447",
         ] {
@@ -119,7 +130,7 @@ mod tests {
         for (v, why) in [
             ("10.0.0.2:7447", "no protocol"),
             ("tcp10.0.0.2", "no protocol"),
-            ("quic/h:1", "unknown protocol"),
+            ("ws/h:1", "unknown protocol"),
             ("tcp/h", "no port"),
             ("tcp/:7447", "no host"),
             ("tcp/h:0", "port"),

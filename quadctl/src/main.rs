@@ -45,6 +45,10 @@ enum Command {
     /// Creates a split run's TLS credentials (a CA and both sides' certificates) now; `quadctl
     /// run --role plant` with tls/ endpoints does it on first use.
     Credentials(commands::credentials::CredentialsArgs),
+    /// Makes the two sides of a split run (each host's run directory) one run directory for
+    /// `quadctl report`: every process's timing and percentile files, both bridges' reports;
+    /// with --baseline, a one-host run's controller lateness beside the split one's.
+    Merge(commands::merge::MergeArgs),
 }
 
 fn main() {
@@ -65,6 +69,7 @@ fn main() {
         Command::Margins(a) => commands::margins::run(a),
         Command::Replay(a) => commands::replay::run(a),
         Command::Report(a) => commands::report::run(a),
+        Command::Merge(a) => commands::merge::run(a),
     };
     if let Err(e) = result {
         eprintln!("error: {e:#}");

@@ -533,7 +533,7 @@ fn bad_split_run_flags_are_refused_before_anything_starts() {
                 "--listen",
                 "udp/0.0.0.0:7448",
             ],
-            vec!["every endpoint is tls/ or none"],
+            vec!["every endpoint is tls/ or quic/, or none"],
         ),
         (
             vec![

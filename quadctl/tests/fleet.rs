@@ -173,4 +173,18 @@ fn a_split_fleet_links_each_vehicle_on_its_own_port_and_key() {
         tracks_as(&plant.join(&id), &one);
     }
     assert_ne!(runs[0], runs[1], "each vehicle its own run");
+    // Two vehicles' halves are no one run: merging them is refused, naming both runs.
+    let m = Command::new(&q)
+        .args(["merge", "--plant"])
+        .arg(plant.join("v0"))
+        .arg("--controller")
+        .arg(ctrl.join("v1"))
+        .arg("--out")
+        .arg(d.join("merged"))
+        .output()
+        .expect("quadctl merge runs");
+    let err = String::from_utf8_lossy(&m.stderr);
+    assert!(!m.status.success(), "merged two vehicles: {}", text(&m));
+    assert!(err.contains("not two sides of one run"), "{err}");
+    assert!(!d.join("merged/timing.json").exists(), "nothing written");
 }

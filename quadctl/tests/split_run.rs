@@ -205,4 +205,58 @@ fn a_split_run_across_shifted_clocks_flies_as_one_host_and_measures_the_offset()
         err.abs() <= joined["uncertainty_ns"].as_f64().expect("bound"),
         "{joined:#}"
     );
+
+    // One report of both sides, with the one-host controller's lateness beside the split
+    // one's: `quadctl report` reads the merged directory as a one-host run's.
+    let merged = d.join("merged");
+    let m = Command::new(&q)
+        .args(["merge", "--plant"])
+        .arg(&plant)
+        .arg("--controller")
+        .arg(&ctrl)
+        .arg("--baseline")
+        .arg(&one)
+        .arg("--out")
+        .arg(&merged)
+        .output()
+        .expect("quadctl merge runs");
+    assert!(m.status.success(), "merge: {}", text(&m));
+    eprintln!("{}", String::from_utf8_lossy(&m.stdout));
+    let t = json(&merged.join("timing.json"));
+    assert_eq!(t["run_id"], tp["run_id"]);
+    let mut procs = names(&t);
+    procs.sort();
+    assert_eq!(
+        procs,
+        [
+            "plant-sim",
+            "rt-controller",
+            "rt-controller-one-host",
+            "sensors"
+        ],
+        "{t:#}"
+    );
+    let mj = json(&merged.join("merge.json"));
+    for k in ["split", "one_host"] {
+        let l = &mj["controller_lateness"][k];
+        assert!(l["count"].as_u64().unwrap_or(0) > 0, "{k}: {mj:#}");
+    }
+    let r = Command::new(&q)
+        .args(["report", "--no-plots"])
+        .arg(&merged)
+        .output()
+        .expect("quadctl report runs");
+    assert!(r.status.success(), "report: {}", text(&r));
+    let rep = json(&merged.join("report/report.json"));
+    let curves = rep.to_string();
+    for p in [
+        "\"rt-controller\"",
+        "\"rt-controller-one-host\"",
+        "\"plant-sim\"",
+    ] {
+        assert!(
+            curves.contains(p),
+            "no {p} curve in the merged report: {rep:#}"
+        );
+    }
 }

@@ -9,6 +9,7 @@ pub mod credentials;
 pub mod doctor;
 pub mod eso_table;
 pub mod margins;
+pub mod merge;
 pub mod noise_sweep;
 pub mod replay;
 pub mod report;

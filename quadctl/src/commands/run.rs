@@ -66,7 +66,7 @@ pub struct RunArgs {
     /// Both sides run on this host (one clock): stamps cross unmapped.
     #[arg(long, requires = "role")]
     pub same_clock: bool,
-    /// The run's TLS credentials, for tls/ endpoints: mutual TLS and access control. The plant
+    /// The run's TLS credentials, for tls/ and quic/ endpoints: mutual TLS and access control. The plant
     /// side creates them on first use; the controller host needs ca.pem, controller.pem and
     /// controller.key from there (docs/hil.md) [default: ~/.config/quadctl/hil].
     #[arg(long, requires = "role", value_name = "DIR")]

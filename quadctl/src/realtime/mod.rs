@@ -11,6 +11,7 @@ pub mod credentials;
 pub mod fleet;
 pub mod flight_log;
 pub mod foxglove;
+pub mod merge;
 pub mod recorder;
 pub mod setup;
 pub mod supervisor;
@@ -76,7 +77,7 @@ impl Split {
         }
         match self.credentials.clone().or_else(credentials::default_dir) {
             Some(d) => Ok(Some(d)),
-            None => bail!("tls/ endpoints: no HOME or XDG_CONFIG_HOME to keep the credentials in; give --credentials DIR"),
+            None => bail!("tls/ or quic/ endpoints: no HOME or XDG_CONFIG_HOME to keep the credentials in; give --credentials DIR"),
         }
     }
 
@@ -89,7 +90,7 @@ impl Split {
         if !tls {
             if let Some(d) = &self.credentials {
                 bail!(
-                    "--credentials {}: only with tls/ endpoints (the credentials secure a TLS link)",
+                    "--credentials {}: only with tls/ or quic/ endpoints (the credentials secure a TLS link)",
                     d.display()
                 );
             }
