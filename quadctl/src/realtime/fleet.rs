@@ -119,7 +119,7 @@ fn vehicle_entry(id: &str, opts: &RunOptions, r: &Result<RunOutcome>) -> Value {
                 .iter()
                 .next()
                 .map(|(_, c)| {
-                    ["x", "y", "z", "psi"]
+                    crate::summary::CHANNELS
                         .iter()
                         .enumerate()
                         .map(|(k, ch)| {
