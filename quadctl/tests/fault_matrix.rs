@@ -83,6 +83,7 @@ fn fly(cell: Cell, t0: f64, d: f64) -> (Vec<Sample>, Lockstep) {
             kind,
             duration: d,
             value,
+            jitter: 0.0,
         }],
         Cell::SensorsLoss => [
             (Target::Imu, FaultKind::Nan, 0.0),
@@ -94,6 +95,7 @@ fn fly(cell: Cell, t0: f64, d: f64) -> (Vec<Sample>, Lockstep) {
             kind,
             duration: d,
             value,
+            jitter: 0.0,
         })
         .to_vec(),
         Cell::ControllerLoss => Vec::new(),

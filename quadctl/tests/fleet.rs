@@ -10,26 +10,9 @@ use serde_json::Value;
 use std::path::Path;
 use std::process::{Command, Stdio};
 
-fn rms(dir: &Path, axis: &str) -> f64 {
-    json(&dir.join("summary.json"))["adrc"][axis]["rms_error"]
-        .as_f64()
-        .unwrap_or_else(|| panic!("{}: no {axis} rms", dir.display()))
-}
-
 /// Tracking within 10 % (+1 cm) of the single run, axis by axis (the split runs' bound).
 fn tracks_as(dir: &Path, single: &Path) {
-    for axis in ["x", "y", "z"] {
-        let (r, base) = (rms(dir, axis), rms(single, axis));
-        eprintln!(
-            "{}: {axis} rms {r:.4} m vs {base:.4} m (single run)",
-            dir.display()
-        );
-        assert!(
-            r <= 1.1 * base + 0.01,
-            "{}: {axis} rms {r} m against {base} m for a single run",
-            dir.display()
-        );
-    }
+    common::tracks_as_one_host(single, &[dir]);
 }
 
 fn single_run(scen: &Path, out: &Path) {

@@ -87,6 +87,7 @@ fn fault_run(
         kind,
         duration,
         value: 0.0,
+        jitter: 0.0,
     };
     let cfg = common::lockstep_soak(60.0, vec![fault]);
     let scenario = cfg.scenario(&Scenario::paper());

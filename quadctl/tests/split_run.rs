@@ -42,12 +42,6 @@ fn time_namespaces() -> bool {
         .is_ok_and(|s| s.success())
 }
 
-fn rms(dir: &Path, axis: &str) -> f64 {
-    json(&dir.join("summary.json"))["adrc"][axis]["rms_error"]
-        .as_f64()
-        .unwrap_or_else(|| panic!("{}: no {axis} rms", dir.display()))
-}
-
 fn clock_of(dir: &Path) -> Value {
     json(&dir.join("timing.json"))["bridge"]["report"]["clock"].clone()
 }
@@ -157,21 +151,7 @@ fn a_split_run_across_shifted_clocks_flies_as_one_host_and_measures_the_offset()
     }
 
     // Tracking within 10 % (+1 cm) of the one-host run, on both sides' records.
-    for axis in ["x", "y", "z"] {
-        let base = rms(&one, axis);
-        for side in [&plant, &ctrl] {
-            let r = rms(side, axis);
-            assert!(
-                r <= 1.1 * base + 0.01,
-                "{axis}: rms {r} m on the {} side against {base} m on one host",
-                side.display()
-            );
-            eprintln!(
-                "{axis}: rms {r:.4} m ({}) vs {base:.4} m (one host)",
-                side.display()
-            );
-        }
-    }
+    common::tracks_as_one_host(&one, &[&plant, &ctrl]);
 
     // The offset each side measured, against the shift injected: within its own bound (half
     // the round trip: a physical certainty) and within 100 µs (the acceptance).

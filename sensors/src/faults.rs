@@ -5,11 +5,16 @@
 //! ```toml
 //! [[faults]]
 //! t = 30.0            # start (s of scenario time)
-//! target = "gps"      # gps | imu | mag | baro | sensors | controller (or rt-controller) | plant-sim
+//! target = "gps"      # gps | imu | mag | baro | sensors | controller (or rt-controller) | plant-sim | link
 //! kind = "wrong"      # see `FaultKind`
 //! duration = 5.0      # s (0 = instantaneous: kill)
 //! value = 20.0        # kind-specific magnitude (see `FaultKind`)
+//! jitter = 0.0        # link `delayed` only: ± s around `value`, each packet its own draw
 //! ```
+//!
+//! The `link` faults act on the network between the two sides of a split run (issue 15):
+//! `quadctl soak --split` carries them out with the mechanisms the link tests use (nftables
+//! rules, a delaying relay).
 
 use crate::noise::Stream;
 use control_core::estimator::{BaroReading, GpsReading, ImuReading};
@@ -30,6 +35,8 @@ pub enum Target {
     #[serde(alias = "rt-controller")]
     Controller,
     PlantSim,
+    /// The network between a split run's controller side and plant side.
+    Link,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -41,7 +48,8 @@ pub enum FaultKind {
     Garbage,
     /// GPS: position offset by `value` metres (north); barometer: altitude offset by `value` m.
     Wrong,
-    /// GPS: `value` seconds of extra latency.
+    /// GPS: `value` seconds of extra latency. Link: every packet held `value` ± `jitter` s,
+    /// each way.
     Delayed,
     /// GPS/barometer/magnetometer: each sample lost with probability `value` (1 = lost).
     Intermittent,
@@ -55,6 +63,10 @@ pub enum FaultKind {
     Stop,
     /// Controller: every cycle overruns its deadline by `value` ms for `duration`.
     Overrun,
+    /// Link: every packet dropped, both ways, for `duration` (a cable pulled).
+    Cut,
+    /// Link: each packet dropped with probability `value`, each way.
+    Loss,
 }
 
 impl FaultKind {
@@ -70,6 +82,8 @@ impl FaultKind {
             FaultKind::Kill => "kill",
             FaultKind::Stop => "stop",
             FaultKind::Overrun => "overrun",
+            FaultKind::Cut => "cut",
+            FaultKind::Loss => "loss",
         }
     }
 
@@ -80,11 +94,13 @@ impl FaultKind {
             FaultKind::Stuck => &[Gps, Imu, Mag, Baro],
             FaultKind::Wrong => &[Gps, Baro],
             FaultKind::Intermittent => &[Gps, Baro, Mag],
-            FaultKind::Garbage | FaultKind::Delayed => &[Gps],
+            FaultKind::Garbage => &[Gps],
+            FaultKind::Delayed => &[Gps, Link],
             FaultKind::Nan => &[Imu, Mag, Baro],
             FaultKind::Saturated => &[Imu],
             FaultKind::Kill | FaultKind::Stop => &[Sensors, Controller, PlantSim],
             FaultKind::Overrun => &[Controller],
+            FaultKind::Cut | FaultKind::Loss => &[Link],
         }
     }
 }
@@ -106,6 +122,7 @@ impl fmt::Display for Target {
             Target::Sensors => "sensors",
             Target::Controller => "controller",
             Target::PlantSim => "plant-sim",
+            Target::Link => "link",
         })
     }
 }
@@ -120,6 +137,9 @@ pub struct Fault {
     pub duration: f64,
     #[serde(default)]
     pub value: f64,
+    /// Link `delayed`: ± s around `value` (uniform, each packet its own draw).
+    #[serde(default)]
+    pub jitter: f64,
 }
 
 impl Fault {
@@ -185,7 +205,11 @@ impl FaultSchedule {
             }
             let (lo, hi, what) = match f.kind {
                 FaultKind::Wrong => (-1e4, 1e4, "offset in m"),
+                FaultKind::Delayed if f.target == Target::Link => {
+                    (0.0, 1.0, "delay of every packet in s")
+                }
                 FaultKind::Delayed => (0.0, 10.0, "extra latency in s"),
+                FaultKind::Loss => (0.0, 1.0, "loss probability of each packet"),
                 FaultKind::Intermittent => (0.0, 1.0, "drop probability"),
                 FaultKind::Overrun => (0.0, 1000.0, "extra ms per cycle"),
                 _ => (f64::NEG_INFINITY, f64::INFINITY, ""),
@@ -197,6 +221,22 @@ impl FaultSchedule {
                     field("value"),
                     f.value,
                     f.kind.name()
+                ));
+            }
+            let link_delay = f.kind == FaultKind::Delayed && f.target == Target::Link;
+            if link_delay && !(f.jitter.is_finite() && f.jitter >= 0.0 && f.jitter <= f.value) {
+                return Err(format!(
+                    "{} = {}: out of range (allowed: 0 <= jitter <= value = {} s)",
+                    field("jitter"),
+                    f.jitter,
+                    f.value
+                ));
+            }
+            if !link_delay && f.jitter != 0.0 {
+                return Err(format!(
+                    "{} = {}: only a link `delayed` fault has a jitter (allowed: 0 or absent)",
+                    field("jitter"),
+                    f.jitter
                 ));
             }
             if f.kind == FaultKind::Kill && f.duration != 0.0 {
@@ -235,6 +275,11 @@ impl FaultSchedule {
                 FaultKind::Kill | FaultKind::Stop | FaultKind::Overrun
             )
         })
+    }
+
+    /// Faults on the link between a split run's two sides.
+    pub fn link_faults(&self) -> impl Iterator<Item = &Fault> {
+        self.faults.iter().filter(|f| f.target == Target::Link)
     }
 }
 
@@ -513,6 +558,55 @@ mod tests {
         check(
             &text.replace("value = 2.0", "value = 5000"),
             &["faults[2].value = 5000", "0 <= value <= 1000"],
+        );
+    }
+
+    #[test]
+    fn link_faults_parse_and_bad_ones_name_the_field() {
+        let text = "[[faults]]\nt = 10.0\ntarget = \"link\"\nkind = \"cut\"\nduration = 1.0\n\n\
+                    [[faults]]\nt = 20.0\ntarget = \"link\"\nkind = \"loss\"\nduration = 5.0\nvalue = 0.02\n\n\
+                    [[faults]]\nt = 30.0\ntarget = \"link\"\nkind = \"delayed\"\nduration = 5.0\nvalue = 0.002\njitter = 0.001\n";
+        let s = FaultSchedule::from_toml_str(text, "t").expect("valid");
+        assert_eq!(s.link_faults().count(), 3);
+        assert_eq!(s.process_faults().count(), 0);
+        assert_eq!(s.faults[2].jitter, 0.001);
+        let check = |t: &str, want: &[&str]| {
+            let e = FaultSchedule::from_toml_str(t, "t").unwrap_err().0;
+            for w in want {
+                assert!(e.contains(w), "{e:?} lacks {w:?}");
+            }
+        };
+        check(
+            &text.replace("jitter = 0.001", "jitter = 0.005"),
+            &["faults[2].jitter = 0.005", "0 <= jitter <= value = 0.002"],
+        );
+        check(
+            &text.replace("value = 0.02", "value = 2"),
+            &["faults[1].value = 2", "0 <= value <= 1", "loss probability"],
+        );
+        check(
+            &text.replace("value = 0.002", "value = 3"),
+            &[
+                "faults[2].value = 3",
+                "0 <= value <= 1",
+                "delay of every packet",
+            ],
+        );
+        check(
+            &text.replace("kind = \"cut\"", "kind = \"stuck\""),
+            &["faults[0].target = link", "allowed: gps, imu, mag, baro"],
+        );
+        check(
+            &text.replace(
+                "target = \"link\"\nkind = \"cut\"",
+                "target = \"gps\"\nkind = \"cut\"",
+            ),
+            &["faults[0].target = gps", "allowed: link"],
+        );
+        // A GPS delay has no jitter.
+        check(
+            "[[faults]]\nt = 1.0\ntarget = \"gps\"\nkind = \"delayed\"\nduration = 1.0\nvalue = 0.5\njitter = 0.1\n",
+            &["faults[0].jitter = 0.1", "only a link `delayed`"],
         );
     }
 

@@ -18,6 +18,12 @@ pub struct SoakArgs {
     /// Simulated time as fast as possible (one thread) instead of real time.
     #[arg(long)]
     pub lockstep: bool,
+    /// Real-time soak split as across two hosts (root): the plant side in one network
+    /// namespace, the controller side in another, over Zenoh UDP on a veth pair; the
+    /// schedule's `link` faults (cut, loss, delayed) act on that link. The plant side's run
+    /// directory is OUT/plant.
+    #[arg(long, conflicts_with = "lockstep")]
+    pub split: bool,
     /// Lockstep: also write the flight record (`OUT/run.mcap`, replayable by `quadctl
     /// replay OUT`). Off by default: a lockstep soak is reproduced exactly by its seed, and a
     /// 2 h record is about a gigabyte. A real-time soak always records.
@@ -167,7 +173,7 @@ fn run_realtime(a: &SoakArgs, base: &scenario::Scenario, cfg: &SoakConfig) -> Re
     o.validate()?;
     let interactive = std::io::IsTerminal::is_terminal(&std::io::stderr());
     let duration = cfg.duration_s;
-    let r = soak::realtime::run_realtime(cfg, o, move |w, r| {
+    let r = soak::realtime::run_realtime(cfg, o, a.split, move |w, r| {
         if interactive {
             eprint!("{}", soak::realtime::progress_line(w, r, duration));
             let _ = std::io::stderr().flush();

@@ -134,8 +134,15 @@ impl SoakConfig {
         w
     }
 
-    /// Refuses faults a lockstep soak cannot carry out (processes and overruns).
+    /// Refuses faults a lockstep soak cannot carry out (processes, overruns, the link).
     pub fn lockstep_faults_only(&self) -> Result<(), String> {
+        if let Some(f) = self.faults.link_faults().next() {
+            return Err(format!(
+                "fault `{}` on `link` at {} s needs the split real-time soak (`quadctl soak --split`, root); a lockstep soak injects sensor faults only",
+                f.kind.name(),
+                f.t
+            ));
+        }
         match self.faults.process_faults().next() {
             Some(f) => Err(format!(
                 "fault `{}` on `{}` at {} s needs the real-time soak (processes); a lockstep soak injects sensor faults only",
@@ -171,7 +178,31 @@ pub struct ReactionLimits {
     pub stale_periods: f64,
 }
 
+/// A link loss is expected to pass without a failsafe when the chance of one (a run of lost
+/// IMU samples long enough to make the input stale) is below this over the fault.
+pub const LOSS_FAILSAFE_CHANCE: f64 = 1e-3;
+
 impl ReactionLimits {
+    /// Consecutive IMU samples lost that make the input stale: the staleness limit's span in
+    /// IMU periods.
+    fn stale_run(&self) -> i32 {
+        ((self.stale_periods * self.control_period) / self.imu_period).ceil() as i32
+    }
+
+    /// A link losing each packet with probability `p` for `duration` s: whether a failsafe is
+    /// unlikely (each IMU sample its own packet, the expected number of stale runs below
+    /// [`LOSS_FAILSAFE_CHANCE`]). 1 % for 6 s at 100 Hz: 6e-4, absorbed; 2 %: 4.8e-3, allowed.
+    pub fn loss_absorbed(&self, p: f64, duration: f64) -> bool {
+        let samples = duration / self.imu_period;
+        samples * p.powi(self.stale_run()) < LOSS_FAILSAFE_CHANCE
+    }
+
+    /// Every sample `delay` s late at most: fresh while a period of the staleness limit is
+    /// left for the sensors' own pipeline and the link's normal transit.
+    pub fn delay_absorbed(&self, delay: f64) -> bool {
+        delay < (self.stale_periods - 1.0) * self.control_period
+    }
+
     /// Latest failsafe entry after the start of an IMU fault of this kind (s).
     ///
     /// The gate rejects a faulty sample after `n` of them (NaN: the first, the message
@@ -232,6 +263,15 @@ pub fn expected_reaction(f: &Fault, l: &ReactionLimits) -> Reaction {
         (Target::Baro, _) => Reaction::NoFailsafe,
         // The heading runs on the gyro alone.
         (Target::Mag, _) => Reaction::NoFailsafe,
+        // No IMU sample crosses: stale as if the sensors stopped.
+        (Target::Link, FaultKind::Cut) => Reaction::FailsafeWithin(imu_lost),
+        (Target::Link, FaultKind::Loss) if l.loss_absorbed(f.value, f.duration) => {
+            Reaction::NoFailsafe
+        }
+        (Target::Link, FaultKind::Delayed) if l.delay_absorbed(f.value + f.jitter) => {
+            Reaction::NoFailsafe
+        }
+        (Target::Link, _) => Reaction::Allowed,
         // Process faults: the real-time soak.
         _ => Reaction::FailsafeWithin(imu_lost),
     }

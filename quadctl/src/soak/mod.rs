@@ -6,6 +6,7 @@ pub mod config;
 pub mod monitor;
 pub mod proc_stats;
 pub mod realtime;
+pub mod split;
 pub mod writer;
 
 pub use config::{
@@ -129,13 +130,19 @@ pub fn run_lockstep(
 }
 
 /// Registers the expected reaction of every sensor fault (GPS, IMU, magnetometer, barometer)
-/// with the monitor (lockstep and real time judge them alike, on the controller's time).
+/// and link loss or delay with the monitor (lockstep and real time judge them alike, on the controller's time).
 fn expect_sensor_fault_reactions(
     monitor: &mut SoakMonitor,
     faults: &[sensors::faults::Fault],
     limits: &ReactionLimits,
 ) {
-    for f in faults.iter().filter(|f| f.target.is_sensor()) {
+    // A link cut is judged by the real-time soak from the moment its rule was in place.
+    let judged_here = |f: &&sensors::faults::Fault| {
+        f.target.is_sensor()
+            || (f.target == sensors::faults::Target::Link
+                && f.kind != sensors::faults::FaultKind::Cut)
+    };
+    for f in faults.iter().filter(judged_here) {
         let expectation = match expected_reaction(f, limits) {
             Reaction::FailsafeWithin(d) => monitor::Expectation::FailsafeBy(f.t + d),
             Reaction::NoFailsafe => monitor::Expectation::NoFailsafe,

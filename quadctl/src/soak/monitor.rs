@@ -365,8 +365,12 @@ impl SoakMonitor {
             }
             if s.failsafe_trigger && f.reacted_at.is_none() && s.t < f.end + super::RECOVERY_S {
                 f.reacted_at = Some(s.t);
-                f.ok = f.allowed || f.deadline.is_some_and(|d| s.t <= d);
-                if f.deadline.is_none() && !f.allowed && s.t < f.end {
+                f.ok = f.allowed
+                    || f.deadline.is_some_and(|d| s.t <= d)
+                    || (f.deadline.is_none() && expected.is_some());
+                // A failsafe another cause explains (a host stall, an outage, another
+                // fault's window) is not this fault's.
+                if f.deadline.is_none() && !f.allowed && s.t < f.end && expected.is_none() {
                     late.push((
                         f.fault.clone(),
                         "failsafe during a fault that must be absorbed",

@@ -25,7 +25,7 @@ use super::{proc_stats, writer, RECOVERY_S};
 use crate::lockstep::Sample;
 use crate::realtime::recorder::Recorder;
 use crate::realtime::{self, ChildView, HookAction, RunOptions, SuperviseHook};
-use anyhow::Result;
+use anyhow::{Context, Result};
 use hdrhistogram::Histogram;
 use msgs::{ControllerTelemetry, FailsafeReason, HealthStats, ProcessKind};
 use scenario::Scenario;
@@ -67,6 +67,42 @@ impl Check {
         self.ok = Some(ok);
         self.detail = detail.into();
     }
+    fn set_from(&mut self, (ok, detail): (bool, String)) {
+        self.set(ok, detail)
+    }
+}
+
+/// The relay held each way's median within the delay asked (± its jitter), with 1 ms for the
+/// relay's own wake-ups (and 0.1 ms below: the draws' rounding).
+fn delay_check(f: &Fault, l: &super::split::LinkEffect) -> (bool, String) {
+    let (lo, hi) = (
+        (f.value - f.jitter) * 1e3 - 0.1,
+        (f.value + f.jitter) * 1e3 + 1.0,
+    );
+    let mut ok = true;
+    let mut parts = Vec::new();
+    for (way, h) in [
+        ("to the plant", l.held_to_plant),
+        ("to the controller", l.held_to_controller),
+    ] {
+        match h {
+            Some(h) if h.datagrams > 0 => {
+                ok &= (lo..=hi).contains(&h.p50_ms);
+                parts.push(format!(
+                    "{way}: {} datagrams held p5/p50/p95 {:.2}/{:.2}/{:.2} ms",
+                    h.datagrams, h.p5_ms, h.p50_ms, h.p95_ms
+                ));
+            }
+            _ => {
+                ok = false;
+                parts.push(format!("{way}: nothing relayed"));
+            }
+        }
+    }
+    (
+        ok,
+        format!("{} (median allowed {lo:.2}..{hi:.2} ms)", parts.join("; ")),
+    )
 }
 
 /// A process fault, carried out and judged.
@@ -84,6 +120,9 @@ pub struct ProcessFaultOutcome {
     pub checks: Vec<Check>,
     /// Every check decided and passed.
     pub ok: bool,
+    /// A link fault: what it did to the link (measured when it ended).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub link: Option<super::split::LinkEffect>,
 }
 
 #[derive(Debug, Clone, Copy, Default, Serialize, PartialEq)]
@@ -157,12 +196,18 @@ pub struct RtSoakReport {
     pub leaks: Vec<LeakCheck>,
     /// From timing.json at the end (None while running or when the run failed).
     pub host_steal_fraction: Option<f64>,
+    /// The split soak: its link and plant side.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub split: Option<super::split::SplitReport>,
     pub error: Option<String>,
 }
 
 struct PendingFault {
     f: Fault,
     out: ProcessFaultOutcome,
+    /// A link fault: the scenario time its rule was in place (its injection brackets
+    /// `injected_at`..`applied_at`).
+    applied_at: Option<f64>,
     /// Controller health when injected (stop / overrun evidence).
     health_before: Option<HealthStats>,
     instance_before: u64,
@@ -223,6 +268,11 @@ fn kind_name(k: u8) -> &'static str {
     }
 }
 
+/// Faults this hook carries out and judges: the processes' and the link's.
+fn carried_out_here(f: &Fault) -> bool {
+    child_name(f.target).is_some() || f.target == Target::Link
+}
+
 fn child_name(t: Target) -> Option<&'static str> {
     match t {
         Target::Sensors => Some("sensors"),
@@ -275,24 +325,17 @@ pub struct RtSoak {
     error: Option<String>,
     steal: Option<f64>,
     plant_stale: u64,
+    /// The split soak's link and plant side.
+    link: Option<super::split::SplitLink>,
+    /// The plant side's timing.json (split soak, at the end).
+    plant_timing: Option<Value>,
+    split_report: Option<super::split::SplitReport>,
 }
 
 impl RtSoak {
     fn new(cfg: &SoakConfig, scenario: &Scenario, opts: &RunOptions, progress: Progress) -> Self {
         let period = 1.0 / scenario.controller.rate_hz;
-        let gps = scenario.sensors.gps_config();
-        let limits = ReactionLimits {
-            gps_timeout: scenario.estimator.gps_timeout_s,
-            gps_max_gap: gps.period_s + gps.jitter_s,
-            gps_latency: gps.latency_s,
-            control_period: period,
-            imu_period: 1.0 / scenario.sensors.imu_config().rate_hz,
-            stale_periods: crate::realtime::setup::controller_task_config(
-                scenario,
-                opts.controller,
-            )
-            .stale_periods,
-        };
+        let limits = limits_of(scenario, opts, period);
         let truth = scenario.sensors.profile == SensorProfile::Truth;
         // Sampled truth has no GPS: outages do not reach the controller.
         let outages: &[(f64, f64)] = if truth { &[] } else { &cfg.gps_outages };
@@ -331,10 +374,11 @@ impl RtSoak {
             .faults
             .faults
             .iter()
-            .filter(|f| child_name(f.target).is_some())
+            .filter(|f| carried_out_here(f))
             .map(|f| PendingFault {
                 f: *f,
                 out: outcome_of(f, opts, scenario, period),
+                applied_at: None,
                 health_before: None,
                 instance_before: 0,
                 failsafe_at: None,
@@ -381,6 +425,9 @@ impl RtSoak {
             error: None,
             steal: None,
             plant_stale: 0,
+            link: None,
+            plant_timing: None,
+            split_report: None,
         }
     }
 
@@ -467,13 +514,15 @@ impl RtSoak {
                     p.resumed_at = Some(s.t);
                 }
             }
-            let recover_by = at + p.f.duration + self.restart_delay_s + KILL_RECOVERY_S;
+            let recover_by = recover_by(&p.f, at, self.restart_delay_s);
             if s.t >= recover_by && p.tracking_at_recovery.is_none() {
                 p.tracking_at_recovery = Some((s.t, s.tracking_error_m()));
             }
             // IMU-stale deadline: kill or stop of the sensors, stop of the plant (the
-            // sensors sample its state): no cycle past it without the failsafe.
-            let deadline = at + 4.0 * self.period;
+            // sensors sample its state), a link cut: no cycle past it without the failsafe.
+            // A link rule takes effect somewhere in its bracket: the deadline counts from
+            // its end.
+            let deadline = p.applied_at.unwrap_or(at) + 4.0 * self.period;
             if starves_the_imu(&p.f)
                 && p.failsafe_at.is_none()
                 && p.missed_deadline_at.is_none()
@@ -544,6 +593,9 @@ impl RtSoak {
             .and_then(|r| self.controller_health(r).copied())
             .or(self.last_ctrl_health);
         let children = self.children.clone();
+        // The plant's evidence: the plant side's report when the run is split.
+        let plant_timing = self.plant_timing.clone();
+        let plant_timing = plant_timing.as_ref().or(timing);
         for p in &mut self.faults {
             let Some(at) = p.out.injected_at else {
                 if end {
@@ -560,8 +612,8 @@ impl RtSoak {
                 .iter()
                 .find(|c| c.name == name)
                 .map_or(0, |c| c.instance);
-            let fs_deadline = at + 4.0 * period;
-            let recover_by = at + p.f.duration + self.restart_delay_s + KILL_RECOVERY_S;
+            let fs_deadline = p.applied_at.unwrap_or(at) + 4.0 * period;
+            let recover_by = recover_by(&p.f, at, self.restart_delay_s);
             let evidence_by = p.out.ended_at.unwrap_or(at) + EVIDENCE_S;
             let j = Judgement {
                 t,
@@ -572,7 +624,9 @@ impl RtSoak {
                 fs_deadline,
                 recover_by,
                 evidence_by,
-                timing,
+                timing: plant_timing,
+                ctrl_timing: timing,
+                period,
                 at,
             };
             let mut checks = std::mem::take(&mut p.out.checks);
@@ -758,6 +812,7 @@ impl RtSoak {
             plant_stale_commands: self.plant_stale,
             leaks: self.leaks(),
             host_steal_fraction: self.steal,
+            split: self.split_report.clone(),
             error: self.error.clone(),
         }
     }
@@ -776,6 +831,11 @@ impl RtSoak {
             self.steal = tm["host"]["steal_fraction"].as_f64();
         }
         let t_end = self.cfg.duration_s;
+        // The split soak: the link restored, the plant side's end and its report.
+        self.link_faults(t_end, true);
+        if let Some(l) = self.link.as_mut() {
+            self.plant_timing = l.finish(std::time::Duration::from_secs(30));
+        }
         self.judge(t_end, None, true, timing.as_ref());
         for p in &self.faults {
             for c in &p.out.checks {
@@ -808,6 +868,22 @@ impl RtSoak {
             && timing
                 .as_ref()
                 .is_some_and(|t| t["interrupted_by_signal"].is_null());
+        if let Some(l) = self.link.as_mut() {
+            self.split_report = Some(l.report());
+            if let Some(x) = self
+                .split_report
+                .as_ref()
+                .and_then(|r| r.plant_exit.as_ref())
+            {
+                if x != "ok" {
+                    self.monitor.record_violation(
+                        t_end,
+                        "plant_side",
+                        format!("the plant side: {x}"),
+                    );
+                }
+            }
+        }
         let r = self.report(completed);
         if let Some(w) = &mut self.writer {
             write_final(&self.out, w, &r)?;
@@ -825,7 +901,9 @@ fn write_final(dir: &Path, _w: &mut writer::SoakWriter, r: &RtSoakReport) -> Res
 /// Faults after which the controller gets no IMU data, so the IMU-stale deadline applies: a
 /// kill or stop of `sensors`, and a stop of `plant-sim` (the sensors sample its state).
 fn starves_the_imu(f: &Fault) -> bool {
-    f.target == Target::Sensors || (f.target == Target::PlantSim && f.kind == FaultKind::Stop)
+    f.target == Target::Sensors
+        || (f.target == Target::PlantSim && f.kind == FaultKind::Stop)
+        || (f.target == Target::Link && f.kind == FaultKind::Cut)
 }
 
 fn outcome_of(f: &Fault, opts: &RunOptions, sc: &Scenario, period: f64) -> ProcessFaultOutcome {
@@ -900,9 +978,52 @@ fn outcome_of(f: &Fault, opts: &RunOptions, sc: &Scenario, period: f64) -> Proce
             }
             checks.push(Check::new("back on track"));
         }
+        (FaultKind::Cut, Target::Link) => {
+            if f.duration > 3.0 * period {
+                checks.push(Check::new("imu-stale failsafe within 3 periods"));
+                expected.push(format!(
+                    "IMU-stale failsafe by the cut + {:.0} ms (controller time)",
+                    4.0 * period * 1e3
+                ));
+            }
+            let stale = opts.rt().stale_command.unwrap_or_default();
+            if f.duration * 1e3 > stale.after_ms {
+                checks.push(Check::new("plant stale-command action while cut"));
+                expected.push(format!(
+                    "plant stale-command action ({} ms timeout, `{}`)",
+                    stale.after_ms,
+                    stale.action.name()
+                ));
+            }
+            if f.duration > 3.0 * period {
+                checks.push(Check::new("failsafe left on fresh valid data"));
+                expected.push(format!(
+                    "failsafe left within {KILL_RECOVERY_S} s of the link's return"
+                ));
+            }
+            checks.push(Check::new("back on track"));
+        }
+        (FaultKind::Loss, Target::Link) => {
+            checks.push(Check::new("packets lost by the link"));
+            expected.push(format!(
+                "{:.1} % of the packets dropped each way; {}",
+                f.value * 100.0,
+                reaction_text(f, opts, sc, period)
+            ));
+            checks.push(Check::new("back on track"));
+        }
+        (FaultKind::Delayed, Target::Link) => {
+            checks.push(Check::new("link delayed"));
+            expected.push(format!(
+                "every packet held {:.1} ± {:.1} ms each way; {}",
+                f.value * 1e3,
+                f.jitter * 1e3,
+                reaction_text(f, opts, sc, period)
+            ));
+            checks.push(Check::new("back on track"));
+        }
         _ => {}
     }
-    let _ = sc;
     ProcessFaultOutcome {
         fault: config::describe(f),
         target: f.target.to_string(),
@@ -913,6 +1034,35 @@ fn outcome_of(f: &Fault, opts: &RunOptions, sc: &Scenario, period: f64) -> Proce
         expected: expected.join("; "),
         checks,
         ok: false,
+        link: None,
+    }
+}
+
+/// Every open check of `out` failed, for `why`.
+fn fail_all(out: &mut ProcessFaultOutcome, why: &str) {
+    for c in out.checks.iter_mut().filter(|c| c.ok.is_none()) {
+        c.set(false, why);
+    }
+}
+
+/// The monitor's verdict for a link loss or delay, in words.
+fn reaction_text(f: &Fault, opts: &RunOptions, sc: &Scenario, period: f64) -> String {
+    match config::expected_reaction(f, &limits_of(sc, opts, period)) {
+        config::Reaction::NoFailsafe => "no failsafe (the monitor judges it)".into(),
+        _ => "a failsafe allowed (too much for the staleness limit)".into(),
+    }
+}
+
+fn limits_of(scenario: &Scenario, opts: &RunOptions, period: f64) -> ReactionLimits {
+    let gps = scenario.sensors.gps_config();
+    ReactionLimits {
+        gps_timeout: scenario.estimator.gps_timeout_s,
+        gps_max_gap: gps.period_s + gps.jitter_s,
+        gps_latency: gps.latency_s,
+        control_period: period,
+        imu_period: 1.0 / scenario.sensors.imu_config().rate_hz,
+        stale_periods: crate::realtime::setup::controller_task_config(scenario, opts.controller)
+            .stale_periods,
     }
 }
 
@@ -947,6 +1097,7 @@ impl SuperviseHook for RtSoak {
             self.last_ctrl_health = Some(*h);
         }
         let signals = self.injection(scenario_t, rec);
+        self.link_faults(scenario_t, false);
         self.judge(scenario_t, Some(rec), false, None);
         Ok(HookAction {
             signals,
@@ -956,18 +1107,54 @@ impl SuperviseHook for RtSoak {
 }
 
 impl RtSoak {
+    /// Starts the link faults due at `t` and ends those over (all still on with `all`, at the
+    /// end of the run). A rule's bracket: `t` (the tick, before it) to `t` + the time taken.
+    fn link_faults(&mut self, t: f64, all: bool) {
+        let Some(link) = self.link.as_mut() else {
+            return;
+        };
+        for p in self
+            .faults
+            .iter_mut()
+            .filter(|p| p.f.target == Target::Link)
+        {
+            if p.out.injected_at.is_none() && t >= p.f.t && !all {
+                let w = Instant::now();
+                match link.begin(&p.f) {
+                    Ok(()) => {
+                        p.out.injected_at = Some(t);
+                        p.applied_at = Some(t + w.elapsed().as_secs_f64());
+                    }
+                    Err(e) => fail_all(&mut p.out, &format!("could not be injected: {e}")),
+                }
+            } else if p.out.injected_at.is_some()
+                && p.out.ended_at.is_none()
+                && (t >= p.f.t + p.f.duration || all)
+            {
+                p.out.ended_at = Some(t);
+                match link.end(&p.f) {
+                    Ok(e) => p.out.link = Some(e),
+                    Err(e) => fail_all(&mut p.out, &format!("could not be ended: {e}")),
+                }
+            }
+        }
+    }
+
     fn monitor_window_end(&self) -> f64 {
         let n = self.last_report.as_ref().map_or(0, |r| r.base.windows);
         (n as f64 + 1.0) * self.cfg.window_s
     }
 }
 
-/// The real-time soak: `opts` (from `quadctl soak`'s flags) with the soak's scenario.
+/// The real-time soak: `opts` (from `quadctl soak`'s flags) with the soak's scenario; with
+/// `split`, the run split across two network namespaces ([`super::split`]).
 pub fn run_realtime(
     cfg: &SoakConfig,
     mut opts: RunOptions,
+    split: bool,
     progress: impl FnMut(&RtWindow, &RtSoakReport) + 'static,
 ) -> Result<RtSoakReport> {
+    check_split_faults(cfg, split)?;
     if let Some(f) = cfg
         .faults
         .faults
@@ -996,11 +1183,67 @@ pub fn run_realtime(
         .collect();
     let sc = opts.scenario.clone();
     let mut soak = RtSoak::new(cfg, &sc, &opts, Box::new(progress));
+    let mut _in_namespace = None;
+    if split {
+        crate::report::prepare_out_dir(&opts.out_dir)?;
+        let toml = toml::to_string(&opts.scenario).context("serializing the scenario")?;
+        let link = super::split::SplitLink::start(&opts.out_dir, &toml, opts.bin_dir.as_deref())?;
+        eprintln!("quadctl: split soak over a {}", link.describe());
+        opts.split = Some(realtime::Split {
+            role: bridge::role::Role::Controller,
+            vehicle: "v0".into(),
+            listen: Vec::new(),
+            connect: vec![link.connect()],
+            join_timeout_s: 60.0,
+            same_clock: false,
+            credentials: None,
+        });
+        // This thread (the supervisor) and what it spawns run in the controller's namespace
+        // until the soak is over.
+        _in_namespace = Some(link.enter_controller_side()?);
+        soak.link = Some(link);
+    }
     let res = realtime::run_with(&opts, &mut soak);
     let r = soak.finish(res.as_ref().map_err(|e| format!("{e:#}")))?;
     // Nothing is lost: the report is on disk before the error goes up.
     res?;
     Ok(r)
+}
+
+/// Link faults need the split soak, and the split soak's faults must be carried out on this
+/// side (the controller's) or the link.
+fn check_split_faults(cfg: &SoakConfig, split: bool) -> Result<()> {
+    for (i, f) in cfg.faults.faults.iter().enumerate() {
+        if f.target == Target::Link && !split {
+            anyhow::bail!(
+                "faults[{i}]: `{}` on `link` at {} s needs a link: the split soak (`quadctl soak --split`, root)",
+                f.kind.name(),
+                f.t
+            );
+        }
+        if split && matches!(f.target, Target::Sensors | Target::PlantSim) {
+            anyhow::bail!(
+                "faults[{i}]: `{}` on `{}` at {} s: in the split soak that process runs on the plant side, which this soak does not signal (allowed there: sensor, controller and link faults)",
+                f.kind.name(),
+                f.target,
+                f.t
+            );
+        }
+    }
+    let mut link: Vec<&Fault> = cfg.faults.link_faults().collect();
+    link.sort_by(|a, b| a.t.total_cmp(&b.t));
+    for (a, b) in link.iter().zip(link.iter().skip(1)) {
+        if b.t < a.t + a.duration {
+            anyhow::bail!(
+                "link faults `{}` at {} s and `{}` at {} s overlap (allowed: one link fault at a time)",
+                a.kind.name(),
+                a.t,
+                b.kind.name(),
+                b.t
+            );
+        }
+    }
+    Ok(())
 }
 
 pub fn markdown(r: &RtSoakReport) -> String {
@@ -1036,8 +1279,26 @@ pub fn markdown(r: &RtSoakReport) -> String {
         .collect::<Vec<_>>()
         .join(", ");
     out += ".\n\n";
+    if let Some(sp) = &r.split {
+        let held = |h: &Option<super::split::HeldStats>| match h {
+            Some(h) => format!(
+                "{} datagrams, held p50/p95 {:.2}/{:.2} ms",
+                h.datagrams, h.p50_ms, h.p95_ms
+            ),
+            None => "nothing".into(),
+        };
+        out += &format!(
+            "Split: {}. Plant side `{}` ({}). Packets dropped by the loss rules: {}. Relay to the plant: {}; to the controller: {}.\n\n",
+            sp.link,
+            sp.plant_dir.display(),
+            sp.plant_exit.as_deref().unwrap_or("still running"),
+            sp.lost_packets,
+            held(&sp.relay_to_plant),
+            held(&sp.relay_to_controller)
+        );
+    }
     if !r.process_faults.is_empty() {
-        out += "| process fault | injected at | expected | checks | ok |\n|---|---|---|---|---|\n";
+        out += "| process or link fault | injected at | expected | checks | ok |\n|---|---|---|---|---|\n";
         for f in &r.process_faults {
             let checks: Vec<String> = f
                 .checks
@@ -1121,8 +1382,52 @@ struct Judgement<'a> {
     fs_deadline: f64,
     recover_by: f64,
     evidence_by: f64,
+    /// The plant's report (the plant side's, split).
     timing: Option<&'a Value>,
+    /// The controller's (this side's) report, at the end.
+    ctrl_timing: Option<&'a Value>,
+    period: f64,
     at: f64,
+}
+
+/// When a fault's recovery is judged: a restart and re-initialization after a process fault
+/// or a link cut ([`KILL_RECOVERY_S`]); [`RECOVERY_S`] after a loss or delay of the link,
+/// which the vehicle flies through.
+fn recover_by(f: &Fault, at: f64, restart_delay_s: f64) -> f64 {
+    match (f.target, f.kind) {
+        (Target::Link, FaultKind::Loss | FaultKind::Delayed) => at + f.duration + RECOVERY_S,
+        (Target::Link, _) => at + f.duration + KILL_RECOVERY_S,
+        _ => at + f.duration + restart_delay_s + KILL_RECOVERY_S,
+    }
+}
+
+/// The controller's IMU-stale failsafe after a link cut, from its events (the controller's
+/// time): no sample reaches the recorder while the link is down (the truth comes over it),
+/// so the entry is only seen in the controller's report.
+fn cut_failsafe_check(c: &mut Check, j: &Judgement) {
+    let Some(tm) = j.ctrl_timing else {
+        if j.end {
+            c.set(false, "no timing.json (run failed)");
+        }
+        return;
+    };
+    let entry = tm["events"]
+        .as_array()
+        .into_iter()
+        .flatten()
+        .filter_map(|e| Some((e["t"].as_f64()?, e["what"].as_str()?)))
+        .find(|(t, w)| *t >= j.at - 1e-9 && w.contains("failsafe 1 (imu_stale)"));
+    match entry {
+        Some((t, _)) => c.set(
+            t <= j.fs_deadline + 1e-9,
+            format!(
+                "at {t:.3} s (deadline {:.3} s: the rule in place + {:.0} ms; the controller's events)",
+                j.fs_deadline,
+                4.0 * j.period * 1e3
+            ),
+        ),
+        None => c.set(false, "no IMU-stale failsafe in the controller's events after the cut"),
+    }
 }
 
 /// The plant's stale-command action while the controller was stopped, from the exact times
@@ -1167,8 +1472,13 @@ fn decide(c: &mut Check, p: &PendingFault, j: &Judgement) {
         evidence_by,
         timing,
         at,
+        ..
     } = *j;
     match c.what.as_str() {
+        "imu-stale failsafe within 3 periods" if p.f.target == Target::Link && end => {
+            cut_failsafe_check(c, j)
+        }
+        "imu-stale failsafe within 3 periods" if p.f.target == Target::Link => {}
         "restarted" => {
             if instance > p.instance_before {
                 c.set(true, format!("instance {instance}"));
@@ -1253,7 +1563,24 @@ fn decide(c: &mut Check, p: &PendingFault, j: &Judgement) {
                 c.set(false, "no deadline-escalation failsafe");
             }
         }
-        "plant stale-command action while stopped" => plant_stale_check(c, p, at, end, timing),
+        "plant stale-command action while stopped" | "plant stale-command action while cut" => {
+            plant_stale_check(c, p, at, end, timing)
+        }
+        "packets lost by the link" => match p.out.link.as_ref().and_then(|l| l.lost_packets) {
+            Some(n) => c.set(
+                n > 0,
+                format!("{n} packets dropped by the rules (both ways)"),
+            ),
+            None if end => c.set(false, "the loss never ended (the run ended first)"),
+            None => {}
+        },
+        "link delayed" => {
+            if let Some(l) = &p.out.link {
+                c.set_from(delay_check(&p.f, l));
+            } else if end {
+                c.set(false, "the delay never ended (the run ended first)");
+            }
+        }
         _ => {}
     }
 }

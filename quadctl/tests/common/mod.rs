@@ -187,3 +187,30 @@ pub fn scratch_dir() -> (Option<tempfile::TempDir>, PathBuf) {
         (Some(tmp), p)
     }
 }
+
+/// The ADRC's tracking rms on `axis` in run directory `dir`'s summary.
+pub fn rms(dir: &Path, axis: &str) -> f64 {
+    json(&dir.join("summary.json"))["adrc"][axis]["rms_error"]
+        .as_f64()
+        .unwrap_or_else(|| panic!("{}: no {axis} rms", dir.display()))
+}
+
+/// Each split side's tracking within 10 % (+1 cm) of the one-host run `one`, every axis
+/// (the acceptance for a clean link).
+pub fn tracks_as_one_host(one: &Path, sides: &[&Path]) {
+    for axis in ["x", "y", "z"] {
+        let base = rms(one, axis);
+        for side in sides {
+            let r = rms(side, axis);
+            eprintln!(
+                "{axis}: rms {r:.4} m ({}) vs {base:.4} m (one host)",
+                side.display()
+            );
+            assert!(
+                r <= 1.1 * base + 0.01,
+                "{axis}: rms {r} m on the {} side against {base} m on one host",
+                side.display()
+            );
+        }
+    }
+}
