@@ -46,7 +46,14 @@ fn a_host_without_the_runs_credentials_can_neither_read_nor_command() {
     net.add_outsider();
     let (_tmp, dir) = common::scratch_dir();
     let d = dir.as_path();
-    let scen = short_scenario(d, 20.0);
+    // The plant hovers on a stale command, as docs/hil.md has HIL runs do: zenoh's `tls/`
+    // link can abort the bridge (eclipse-zenoh/zenoh#2557, an unsound concurrent read and
+    // write of the TLS stream; 2 of 10 runs here), and the supervisor's restart takes ~0.5 s,
+    // a fall with the default `cut`.
+    let mut text_s = std::fs::read_to_string(short_scenario(d, 20.0)).expect("scenario");
+    text_s += "\n[realtime.stale_command]\naction = \"hover\"\n";
+    let scen = d.join("secure.toml");
+    std::fs::write(&scen, text_s).expect("write");
     let q = common::quadctl_bin();
     let probe_bin = q.with_file_name("quad-probe");
     assert!(
@@ -199,7 +206,16 @@ fn a_host_without_the_runs_credentials_can_neither_read_nor_command() {
         motor["frames"], rb["foreign_keys"]
     );
     assert_eq!(refused, 0, "{motor:#}");
-    assert!(motor["frames"].as_u64().unwrap_or(0) <= sent, "{motor:#}");
+    // Every motor frame the plant took was one the controller side sent; a restarted bridge
+    // loses its first instance's counts (it aborted), so the sum is only known without one.
+    let tcb = &json(&ctrl.join("timing.json"))["bridge"];
+    match tcb["restarts"].as_u64().unwrap_or(0) {
+        0 => assert!(motor["frames"].as_u64().unwrap_or(0) <= sent, "{motor:#}"),
+        n => eprintln!(
+            "the controller side's bridge restarted {n} time(s): {}",
+            tcb["instances"]
+        ),
+    }
     for side in [&plant, &ctrl] {
         let s = json(&side.join("summary.json"));
         for axis in ["x", "y", "z"] {

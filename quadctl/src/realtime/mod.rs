@@ -63,7 +63,7 @@ pub struct Split {
 
 impl Split {
     /// `--listen` and `--connect` parsed, in that order (an error names the flag and value).
-    fn endpoints(&self) -> Result<Vec<bridge::endpoint::Endpoint>> {
+    pub(crate) fn endpoints(&self) -> Result<Vec<bridge::endpoint::Endpoint>> {
         let parse = |flag: &str, v: &String| bridge::endpoint::Endpoint::parse(flag, v);
         let listen = self.listen.iter().map(|v| parse("--listen", v));
         let connect = self.connect.iter().map(|v| parse("--connect", v));

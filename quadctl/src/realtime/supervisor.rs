@@ -333,6 +333,15 @@ fn start_split(
     if sp.same_clock {
         args.push("--same-clock".into());
     }
+    if sp
+        .endpoints()?
+        .iter()
+        .any(|e| e.protocol == bridge::endpoint::Protocol::Tls)
+    {
+        eprintln!(
+            "quadctl: warning: Zenoh's tls/ link can abort the bridge (an unsound concurrent read and write, eclipse-zenoh/zenoh#2557; the supervisor restarts it, the link is down ~0.5 s): prefer quic/ (docs/hil.md)"
+        );
+    }
     if let Some(dir) = sp.tls_dir()? {
         if super::credentials::ensure(&dir, sp.role)? {
             eprintln!(
