@@ -1125,7 +1125,12 @@ impl RtSoak {
                         p.out.injected_at = Some(t);
                         p.applied_at = Some(t + w.elapsed().as_secs_f64());
                     }
-                    Err(e) => fail_all(&mut p.out, &format!("could not be injected: {e}")),
+                    Err(e) => {
+                        // Once: a rule that cannot be made is not retried every tick.
+                        p.out.injected_at = Some(t);
+                        p.out.ended_at = Some(t);
+                        fail_all(&mut p.out, &format!("could not be injected: {e}"));
+                    }
                 }
             } else if p.out.injected_at.is_some()
                 && p.out.ended_at.is_none()
