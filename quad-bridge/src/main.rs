@@ -366,10 +366,34 @@ fn run(a: Args) -> Result<()> {
         clock: clock::lock(&clock_state).clone(),
         session: joined,
     };
-    let _ = session.close().wait();
-    // proc/bridge.<instance>.report.json, renamed into place as every process's report.
+    // proc/bridge.<instance>.report.json, renamed into place as every process's report;
+    // before the session is closed, which can hang over QUIC (eclipse-zenoh/zenoh#1267: seen
+    // here in 3 of 6 split runs over quic/, the supervisor then killed the bridge and its
+    // report was lost).
     let path = a.child.report_path("bridge", "report");
     rt_runtime::process::write_json(&path, &report)
         .with_context(|| format!("{}", path.display()))?;
+    close_within(session, CLOSE_WAIT);
     Ok(())
+}
+
+/// How long the bridge waits for Zenoh's session close before it exits anyway (the peer then
+/// sees the link time out, as after any crash).
+const CLOSE_WAIT: Duration = Duration::from_secs(2);
+
+/// Closes `session` on a thread of its own and waits at most `limit` for it.
+fn close_within(session: zenoh::Session, limit: Duration) {
+    let (tx, rx) = std::sync::mpsc::channel();
+    let spawned = std::thread::Builder::new()
+        .name("zenoh-close".into())
+        .spawn(move || {
+            let _ = session.close().wait();
+            let _ = tx.send(());
+        });
+    if spawned.is_ok() && rx.recv_timeout(limit).is_err() {
+        eprintln!(
+            "quad-bridge: the Zenoh session did not close within {} s; exiting without it",
+            limit.as_secs_f64()
+        );
+    }
 }
