@@ -16,7 +16,6 @@ use rt_runtime::now_ns;
 use rt_runtime::trigger::{wait_readable, Readiness};
 use serde_json::{json, Value};
 use std::net::UdpSocket;
-use std::os::fd::AsRawFd;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -121,12 +120,7 @@ impl Link {
     /// Moves the calling thread into host `side`'s namespace (its sockets are made there).
     fn enter(&self, side: usize) -> Result<()> {
         let Some(ns) = &self.ns else { return Ok(()) };
-        let path = format!("/var/run/netns/{}", ns[side]);
-        let f = std::fs::File::open(&path).with_context(|| format!("cannot open {path}"))?;
-        // SAFETY: a valid namespace descriptor; setns moves only this thread.
-        if unsafe { libc::setns(f.as_raw_fd(), libc::CLONE_NEWNET) } != 0 {
-            bail!("setns {path}: {}", std::io::Error::last_os_error());
-        }
+        crate::netns::enter(&ns[side])?;
         Ok(())
     }
 }
