@@ -184,17 +184,7 @@ impl ClockSync {
 mod tests {
     use super::*;
 
-    /// A tiny deterministic generator (no dependency): uniform in [0, 1).
-    struct Lcg(u64);
-    impl Lcg {
-        fn next(&mut self) -> f64 {
-            self.0 = self
-                .0
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (self.0 >> 11) as f64 / (1u64 << 53) as f64
-        }
-    }
+    use crate::test_rng::Lcg;
 
     /// Exchanges once per `every_ns` against a peer whose clock is `offset_ns` ahead and runs
     /// `drift_ppm` fast; each direction takes `base_ns` plus an exponential queueing delay of

@@ -9,6 +9,8 @@
 //! - [`clock_sync`]: the offset between the two hosts' CLOCK_MONOTONIC from NTP-style
 //!   exchanges over the link (minimum-delay filter), with its uncertainty and drift, so sample
 //!   age and freshness keep their meaning across hosts.
+//! - [`clock_discipline`]: the plant side's run clock steered onto the controller's rate, so
+//!   long runs keep the samples on the controller's boundaries.
 //! - [`latest`]: newest-sample-wins slots between the network side and the local publisher.
 //! - [`endpoint`]: `--listen` / `--connect` values checked before a session opens.
 //! - [`role`]: which side of a split run sends which topic.
@@ -17,6 +19,7 @@
 //! - [`restamp`]: a relayed message's instants moved onto the receiving host's clock.
 //! - [`credentials`]: the run's TLS files and the Zenoh access control built on them.
 
+pub mod clock_discipline;
 pub mod clock_sync;
 pub mod credentials;
 pub mod endpoint;
@@ -26,3 +29,19 @@ pub mod latest;
 pub mod restamp;
 pub mod role;
 pub mod session;
+
+/// A tiny deterministic generator for the tests (no dependency).
+#[cfg(test)]
+pub(crate) mod test_rng {
+    /// Uniform in [0, 1).
+    pub struct Lcg(pub u64);
+    impl Lcg {
+        pub fn next(&mut self) -> f64 {
+            self.0 = self
+                .0
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (self.0 >> 11) as f64 / (1u64 << 53) as f64
+        }
+    }
+}

@@ -31,7 +31,8 @@ pub fn owner(topic: Topic) -> Option<Role> {
         Topic::Motor | Topic::Telemetry | Topic::Cycle => Some(Role::Controller),
         // The checkpoint goes from a controller instance to its successor, on its host.
         Topic::Checkpoint => None,
-        Topic::Health | Topic::Control => None,
+        // The run clock is each host's own.
+        Topic::Health | Topic::Control | Topic::RunClock => None,
     }
 }
 

@@ -7,7 +7,10 @@
 //!
 //! Clock exchanges ride on `quad/<vehicle>/clock/<side>`: a [`ClockPing`] carries t1, the
 //! [`ClockPong`] t2 and t3 and the answering run's id (a bridge of another run on the same key
-//! answers too, and is told apart).
+//! answers too, and is told apart). The stamps are on the hosts' clocks; the pong also carries
+//! the answering side's run-clock offset D (`rt_runtime::clock`: its run clock is its host
+//! clock − D), so the asker knows the offset between the two *run* clocks, which the relayed
+//! stamps are on.
 
 use serde::{Deserialize, Serialize};
 
@@ -58,17 +61,19 @@ pub struct ClockPing {
     pub t1: u64,
 }
 
-/// A clock pong: t1 echoed, the answer's receipt t2 and reply t3, the answering run.
+/// A clock pong: t1 echoed, the answer's receipt t2 and reply t3 (host clock), the answering
+/// run, and the answering side's run-clock offset D at t3 (ns).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct ClockPong {
     pub run_id: u64,
     pub t1: u64,
     pub t2: u64,
     pub t3: u64,
+    pub run_offset_ns: i64,
 }
 
 const PING_MAGIC: u32 = 0x5143_4b31; // "QCK1"
-const PONG_MAGIC: u32 = 0x5143_4b32; // "QCK2"
+const PONG_MAGIC: u32 = 0x5143_4b33; // "QCK3"
 
 fn word(b: &[u8], i: usize) -> Option<u64> {
     Some(u64::from_le_bytes(b.get(i..i + 8)?.try_into().ok()?))
@@ -89,22 +94,27 @@ impl ClockPing {
 }
 
 impl ClockPong {
-    pub fn encode(&self) -> [u8; 36] {
-        let mut b = [0u8; 36];
+    pub fn encode(&self) -> [u8; 44] {
+        let mut b = [0u8; 44];
         b[..4].copy_from_slice(&PONG_MAGIC.to_le_bytes());
-        for (i, v) in [self.run_id, self.t1, self.t2, self.t3].iter().enumerate() {
+        let d = self.run_offset_ns as u64;
+        for (i, v) in [self.run_id, self.t1, self.t2, self.t3, d]
+            .iter()
+            .enumerate()
+        {
             b[4 + 8 * i..12 + 8 * i].copy_from_slice(&v.to_le_bytes());
         }
         b
     }
 
     pub fn decode(b: &[u8]) -> Option<Self> {
-        (b.len() == 36 && b[..4] == PONG_MAGIC.to_le_bytes()).then_some(())?;
+        (b.len() == 44 && b[..4] == PONG_MAGIC.to_le_bytes()).then_some(())?;
         Some(Self {
             run_id: word(b, 4)?,
             t1: word(b, 12)?,
             t2: word(b, 20)?,
             t3: word(b, 28)?,
+            run_offset_ns: word(b, 36)? as i64,
         })
     }
 
@@ -132,11 +142,12 @@ mod tests {
             t1: 1,
             t2: 2,
             t3: u64::MAX,
+            run_offset_ns: -1_234_567,
         };
         assert_eq!(ClockPong::decode(&q.encode()), Some(q));
         assert_eq!(ClockPong::decode(&p.encode()), None, "a ping is no pong");
         assert_eq!(ClockPing::decode(&q.encode()), None);
-        assert_eq!(ClockPong::decode(&q.encode()[..35]), None, "short");
+        assert_eq!(ClockPong::decode(&q.encode()[..43]), None, "short");
         let mut bad = q.encode();
         bad[0] ^= 1;
         assert_eq!(ClockPong::decode(&bad), None, "magic");

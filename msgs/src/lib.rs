@@ -13,6 +13,7 @@ pub mod invalid;
 pub mod messages;
 pub mod names;
 pub mod pooled_rc;
+pub mod run_offset;
 pub mod runenv;
 pub mod seq;
 pub mod service;
@@ -28,11 +29,12 @@ pub use inbox::{Inbox, FUTURE_TOLERANCE_NS};
 pub use invalid::InvalidReason;
 pub use messages::{
     BaroSample, ControllerCheckpoint, ControllerMode, ControllerTelemetry, FailsafeReason,
-    GpsSample, HealthStats, ImuSample, MotorCommand, MotorMode, ProcessKind, RunControl,
-    StateMeasurement, TruthState, CHECKPOINT_VERSION, CHECKPOINT_WORDS, GPS_POS_VALID,
-    GPS_VEL_VALID,
+    GpsSample, HealthStats, ImuSample, MotorCommand, MotorMode, ProcessKind, RunClockOffset,
+    RunControl, StateMeasurement, TruthState, CHECKPOINT_VERSION, CHECKPOINT_WORDS, GPS_POS_VALID,
+    GPS_VEL_VALID, RUN_CLOCK_MAX_RATE_PPB,
 };
 pub use names::{NameError, ServiceNames, Topic};
+pub use run_offset::RunOffset;
 pub use runenv::{cleanup_dead_nodes, max_root_len, Role, RunEnv, RunEnvError};
 pub use seq::{SeqEvent, SeqTracker};
 pub use service::{

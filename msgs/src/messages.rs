@@ -568,6 +568,51 @@ impl RunControl {
 }
 impl_message!(RunControl, Topic::Control);
 
+/// The run clock's offset from the host clock (the plant side's bridge → that host's
+/// processes, issue 15): D(h) = `offset_ns` + `rate_ppb`·(h − `anchor_host_ns`)/1e9, and each
+/// process's run clock is h − D(h) (`rt_runtime::clock`). The bridge steers D so that the run
+/// clock keeps the controller's rate. Never relayed.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend, Pod, Zeroable, Serialize)]
+#[type_name("quad::RunClockOffset")]
+pub struct RunClockOffset {
+    /// `stamp_ns`: the anchor on the run clock; `seq`: the update's number.
+    pub header: Header,
+    pub anchor_host_ns: u64,
+    pub offset_ns: i64,
+    pub rate_ppb: i64,
+}
+
+/// Largest |rate| of a run-clock offset (ppb): 1000 ppm.
+pub const RUN_CLOCK_MAX_RATE_PPB: i64 = 1_000_000;
+
+impl RunClockOffset {
+    pub fn line(&self) -> crate::RunOffset {
+        crate::RunOffset {
+            anchor_host_ns: self.anchor_host_ns,
+            offset_ns: self.offset_ns,
+            rate_ppb: self.rate_ppb,
+        }
+    }
+
+    fn check_payload(&self) -> Result<(), InvalidReason> {
+        if self.rate_ppb.abs() > RUN_CLOCK_MAX_RATE_PPB {
+            return Err(InvalidReason::OutOfRange {
+                field: "run_clock.rate_ppb",
+                allowed: "-1000000..=1000000 ppb (1000 ppm)",
+            });
+        }
+        if self.anchor_host_ns == 0 {
+            return Err(InvalidReason::OutOfRange {
+                field: "run_clock.anchor_host_ns",
+                allowed: "> 0 (a host clock instant)",
+            });
+        }
+        Ok(())
+    }
+}
+impl_message!(RunClockOffset, Topic::RunClock);
+
 /// Version of the checkpoint's word layout: bumped whenever the state visited changes, so a
 /// controller of another build refuses the checkpoint instead of misreading it.
 pub const CHECKPOINT_VERSION: u32 = 2;

@@ -22,10 +22,11 @@ pub enum Topic {
     Baro,
     Checkpoint,
     Cycle,
+    RunClock,
 }
 
 impl Topic {
-    pub const ALL: [Topic; 11] = [
+    pub const ALL: [Topic; 12] = [
         Topic::Truth,
         Topic::Imu,
         Topic::Gps,
@@ -37,6 +38,7 @@ impl Topic {
         Topic::Baro,
         Topic::Checkpoint,
         Topic::Cycle,
+        Topic::RunClock,
     ];
 
     pub fn suffix(self) -> &'static str {
@@ -52,6 +54,7 @@ impl Topic {
             Topic::Baro => "baro",
             Topic::Checkpoint => "checkpoint",
             Topic::Cycle => "cycle",
+            Topic::RunClock => "run_clock",
         }
     }
 }

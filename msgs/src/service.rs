@@ -90,6 +90,12 @@ impl Topic {
                 subscriber_max_buffer_size: 512,
                 ..base
             },
+            // A few a second; a process started later gets the newest at once (history).
+            Topic::RunClock => Qos {
+                subscriber_max_buffer_size: 4,
+                max_subscribers: 16,
+                ..base
+            },
             // 32 KiB each: only the newest matters (a restarted controller's history sample).
             Topic::Checkpoint => Qos {
                 subscriber_max_buffer_size: 2,

@@ -3,13 +3,19 @@
 //! the exchanges of this run's peer (a bridge of another run on the same key answers too; its
 //! pongs are counted and ignored) to a [`ClockSync`]. The newest estimate is shared with the
 //! incoming side, which maps every relayed stamp onto this host's clock with it.
+//!
+//! The exchanges are on the host clocks; relayed stamps are on the run clocks (host − D,
+//! `rt_runtime::clock`), so the offset stamps are mapped with is the host offset plus this
+//! side's D minus the peer's (each pong carries its D). On the plant side the pinger also
+//! steers this host's D ([`ClockDiscipline`]) so that its run clock keeps the controller's rate.
 
 use anyhow::Result;
+use bridge::clock_discipline::{ClockDiscipline, DisciplineConfig, DisciplineStatus};
 use bridge::clock_sync::{ClockSync, OffsetEstimate};
 use bridge::key::VehicleId;
 use bridge::role::Role;
 use bridge::session::{clock_key, ClockPing, ClockPong};
-use rt_runtime::now_ns;
+use rt_runtime::clock::{host_now_ns, run_offset, set_run_offset};
 use rt_runtime::process::StopFlag;
 use serde::Serialize;
 use std::sync::{Arc, Mutex};
@@ -41,6 +47,25 @@ pub struct ClockState {
     pub offset_min_ns: Option<f64>,
     pub offset_max_ns: Option<f64>,
     pub uncertainty_max_ns: Option<f64>,
+    /// The peer's run-clock offset D, from its newest pong (ns).
+    pub peer_run_offset_ns: i64,
+    /// The plant side steering its run clock onto the controller's rate (None: not steered,
+    /// the controller side, `--free-run-clock`, or no estimate yet).
+    pub discipline: Option<DisciplineStatus>,
+    /// The run clock's offset D from the host clock at the end (ns), and its range.
+    pub run_offset_ns: i64,
+    pub run_offset_min_ns: Option<i64>,
+    pub run_offset_max_ns: Option<i64>,
+}
+
+impl ClockState {
+    /// The offset between the two run clocks now (peer − this side, ns): what relayed stamps
+    /// are mapped with. None until the first estimate.
+    pub fn run_offset_now(&self) -> Option<f64> {
+        let h = host_now_ns();
+        self.estimate
+            .map(|e| e.offset_at(h) + run_offset().at(h) as f64 - self.peer_run_offset_ns as f64)
+    }
 }
 
 pub type SharedClock = Arc<Mutex<ClockState>>;
@@ -59,18 +84,20 @@ pub fn serve(
     session
         .declare_queryable(clock_key(vehicle, me))
         .callback(move |query| {
-            let t2 = now_ns();
+            let t2 = host_now_ns();
             let Some(ping) = query
                 .payload()
                 .and_then(|p| ClockPing::decode(&p.to_bytes()))
             else {
                 return;
             };
+            let t3 = host_now_ns();
             let pong = ClockPong {
                 run_id,
                 t1: ping.t1,
                 t2,
-                t3: now_ns(),
+                t3,
+                run_offset_ns: run_offset().at(t3),
             };
             let _ = query
                 .reply(query.key_expr().clone(), pong.encode().to_vec())
@@ -88,7 +115,7 @@ pub fn ping_once(
     sync: &mut ClockSync,
     state: &SharedClock,
 ) {
-    let ping = ClockPing { t1: now_ns() };
+    let ping = ClockPing { t1: host_now_ns() };
     let replies = match session
         .get(key)
         .payload(ping.encode().to_vec())
@@ -107,8 +134,9 @@ pub fn ping_once(
     };
     let mut answered = false;
     let mut others = 0;
+    let mut peer_d = None;
     while let Ok(reply) = replies.recv() {
-        let t4 = now_ns();
+        let t4 = host_now_ns();
         let Ok(sample) = reply.result() else { continue };
         let Some(pong) = ClockPong::decode(&sample.payload().to_bytes()) else {
             continue;
@@ -120,11 +148,15 @@ pub fn ping_once(
         if pong.t1 == ping.t1 {
             sync.add(pong.exchange(t4));
             answered = true;
+            peer_d = Some(pong.run_offset_ns);
         }
     }
     let mut s = lock(state);
     s.pings += 1;
     s.other_run_pongs += others;
+    if let Some(d) = peer_d {
+        s.peer_run_offset_ns = d;
+    }
     if !answered {
         s.unanswered += 1;
     }
@@ -140,7 +172,110 @@ pub fn ping_once(
     }
 }
 
-/// Pings until the stop: fast while the estimate settles, then every 100 ms.
+/// The estimate the discipline starts from: as settled as the one a join maps t0 with
+/// (`join`), so the run clock's reference is not a first, congested exchange.
+const DISCIPLINE_START_EXCHANGES: u64 = 24;
+const DISCIPLINE_START_UNCERTAINTY_NS: f64 = 250_000.0;
+
+/// Where the steered line is kept for a restarted bridge: `<run-dir>/proc/run_clock.json`.
+const LINE_FILE: &str = "run_clock.json";
+/// How often the line is written there (host ns).
+const LINE_SAVE_EVERY_NS: u64 = 1_000_000_000;
+
+#[derive(Debug, Serialize, serde::Deserialize)]
+struct SavedLine {
+    run_id: u64,
+    anchor_host_ns: u64,
+    offset_ns: i64,
+    rate_ppb: i64,
+}
+
+/// Steers this host's run clock after an exchange (plant side): starts once the estimate has
+/// settled, from the line in force, then follows the host offset. A restarted bridge continues
+/// its predecessor's line (saved in the run directory once a second): the processes on this
+/// host run on it, and starting over at D = 0 would step their clock.
+pub struct RunClockSteering {
+    discipline: Option<ClockDiscipline>,
+    cfg: DisciplineConfig,
+    path: std::path::PathBuf,
+    run_id: u64,
+    saved_at: u64,
+}
+
+impl RunClockSteering {
+    pub fn new(run_dir: &std::path::Path, run_id: u64) -> Self {
+        let path = run_dir.join("proc").join(LINE_FILE);
+        let saved = std::fs::read(&path)
+            .ok()
+            .and_then(|b| serde_json::from_slice::<SavedLine>(&b).ok())
+            .filter(|l| l.run_id == run_id);
+        if let Some(l) = saved {
+            let line = msgs::RunOffset {
+                anchor_host_ns: l.anchor_host_ns,
+                offset_ns: l.offset_ns,
+                rate_ppb: l.rate_ppb,
+            };
+            set_run_offset(line);
+            eprintln!(
+                "quad-bridge: continuing the run clock's line of the bridge before (D {:.1} µs, {:.2} ppm)",
+                line.at(host_now_ns()) as f64 * 1e-3,
+                line.rate_ppb as f64 * 1e-3
+            );
+        }
+        Self {
+            discipline: None,
+            cfg: DisciplineConfig::default(),
+            path,
+            run_id,
+            saved_at: 0,
+        }
+    }
+
+    fn save(&mut self, line: msgs::RunOffset, h: u64) {
+        if h.saturating_sub(self.saved_at) < LINE_SAVE_EVERY_NS {
+            return;
+        }
+        self.saved_at = h;
+        let l = SavedLine {
+            run_id: self.run_id,
+            anchor_host_ns: line.anchor_host_ns,
+            offset_ns: line.offset_ns,
+            rate_ppb: line.rate_ppb,
+        };
+        if let Err(e) = rt_runtime::process::write_json(&self.path, &l) {
+            eprintln!("quad-bridge: {}: {e}", self.path.display());
+        }
+    }
+
+    pub fn step(&mut self, state: &SharedClock) {
+        let h = host_now_ns();
+        let mut s = lock(state);
+        let Some(e) = s.estimate else { return };
+        // The target: the run clocks' offset (host offset + D − D_peer) held at its reference.
+        let peer = s.peer_run_offset_ns as f64;
+        let theta = e.offset_at(h) - peer;
+        let d = match &mut self.discipline {
+            None => {
+                if e.exchanges < DISCIPLINE_START_EXCHANGES
+                    || e.uncertainty_ns > DISCIPLINE_START_UNCERTAINTY_NS
+                {
+                    return;
+                }
+                self.discipline
+                    .insert(ClockDiscipline::resume(self.cfg, h, theta, run_offset()))
+            }
+            Some(d) => d,
+        };
+        let line = d.update(h, theta);
+        set_run_offset(line);
+        s.discipline = Some(d.status());
+        drop(s);
+        self.save(line, h);
+    }
+}
+
+/// Pings until the stop: fast while the estimate settles, then every 100 ms. With `steer`
+/// (plant side) each exchange also steers the run clock.
 pub fn ping_loop(
     session: zenoh::Session,
     key: String,
@@ -148,10 +283,21 @@ pub fn ping_loop(
     mut sync: ClockSync,
     state: SharedClock,
     stop: StopFlag,
+    mut steer: Option<RunClockSteering>,
 ) {
     while !stop.is_set() {
         ping_once(&session, &key, run_id, &mut sync, &state);
-        let settled = lock(&state).pings >= FAST_EXCHANGES;
+        if let Some(st) = &mut steer {
+            st.step(&state);
+        }
+        let settled = {
+            let mut s = lock(&state);
+            let d = run_offset().at(host_now_ns());
+            s.run_offset_ns = d;
+            s.run_offset_min_ns = Some(s.run_offset_min_ns.map_or(d, |m| m.min(d)));
+            s.run_offset_max_ns = Some(s.run_offset_max_ns.map_or(d, |m| m.max(d)));
+            s.pings >= FAST_EXCHANGES
+        };
         std::thread::sleep(if settled { SLOW } else { FAST });
     }
 }

@@ -173,8 +173,8 @@ pub fn join(
         if i + 1 >= JOIN_EXCHANGES && good {
             break;
         }
-        let t0_near = sync.estimate().is_some_and(|e| {
-            let t0 = (offer.start_ns as f64 - e.offset_ns).max(0.0) as u64;
+        let t0_near = clock::lock(state).run_offset_now().is_some_and(|o| {
+            let t0 = (offer.start_ns as f64 - o).max(0.0) as u64;
             t0.saturating_sub(now_ns()) < JOIN_LEAVE_BEFORE_T0_NS
         });
         if t0_near {
@@ -197,11 +197,13 @@ pub fn join(
         );
     }
     // t0 may be past already: a restarted bridge rejoins a run that is flying (its
-    // supervisor judges the first join).
-    let local = (offer.start_ns as f64 - e.offset_ns).max(1.0);
+    // supervisor judges the first join). t0 is on the plant's run clock: mapped with the run
+    // clocks' offset (the host offset less the plant's run-clock offset, from its pongs).
+    let offset = clock::lock(state).run_offset_now().unwrap_or(e.offset_ns);
+    let local = (offer.start_ns as f64 - offset).max(1.0);
     let j = Joined {
         start_ns_local: local.round() as u64,
-        offset_ns: e.offset_ns,
+        offset_ns: offset,
         uncertainty_ns: e.uncertainty_ns,
         offer,
     };

@@ -8,7 +8,9 @@
 //! before it is published (`bridge::restamp`), so the receiving processes judge freshness,
 //! staleness and the data-triggered wake-up on their own clock. Until a first offset is known
 //! incoming frames are dropped and counted (`unsynced`). `--same-clock` (both sides on one
-//! host, one clock) relays the stamps as they are.
+//! host, one clock) relays the stamps as they are. The plant side steers its host's run clock
+//! onto the controller's rate and publishes it on `run_clock` for that host's processes
+//! (`bridge::clock_discipline`), so long runs stay on the controller's boundaries.
 //!
 //! **One run.** With `--host-session FILE` (plant side) the bridge answers the vehicle's
 //! session query with the offer its supervisor wrote; with `--join` (controller side) it asks
@@ -79,6 +81,11 @@ struct Args {
     /// How far ahead of the first join t0 is fixed (ms): the joining side's set-up.
     #[arg(long, default_value_t = 3000)]
     start_margin_ms: u64,
+    /// Plant side: leave this host's run clock on its own crystal instead of steering it onto
+    /// the controller's rate (a diagnostic: over a long run the samples then slide off the
+    /// controller's boundaries by the crystals' rate difference).
+    #[arg(long)]
+    free_run_clock: bool,
     /// The run's credentials (`bridge::credentials`): mutual TLS and access control. Required
     /// with `tls/` endpoints, refused with others.
     #[arg(long)]
@@ -245,6 +252,13 @@ fn run(a: Args) -> Result<()> {
     let env = msgs::RunEnv::new(run_id, &a.child.prefix, &a.child.ipc_root)
         .context("the run's iceoryx2 environment")?;
     let _clock_queryable = clock::serve(&session, &vehicle, role, run_id)?;
+    if a.free_run_clock && role != Role::Plant {
+        anyhow::bail!("--free-run-clock: only the plant side steers its run clock");
+    }
+    // The plant side (a simulator) follows the controller's clock; the flight side keeps its
+    // own. One clock on one host needs nothing.
+    let steer = (role == Role::Plant && !a.same_clock && !a.free_run_clock)
+        .then(|| clock::RunClockSteering::new(&a.child.run_dir, run_id));
     let pinger = {
         let (session, key, state, stop) = (
             session.clone(),
@@ -254,7 +268,7 @@ fn run(a: Args) -> Result<()> {
         );
         std::thread::Builder::new()
             .name("bridge-clock".into())
-            .spawn(move || clock::ping_loop(session, key, run_id, sync, state, stop))
+            .spawn(move || clock::ping_loop(session, key, run_id, sync, state, stop, steer))
             .context("the clock thread")?
     };
 

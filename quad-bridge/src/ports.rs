@@ -16,8 +16,8 @@ use msgs::iceoryx2::port::subscriber::Subscriber;
 use msgs::iceoryx2::prelude::FileDescriptorBased;
 use msgs::{
     listener, notifier, open_event, open_service, publisher, subscriber, BaroSample,
-    ControllerTelemetry, CycleRecord, GpsSample, ImuSample, Message, MotorCommand, RunEnv,
-    ServiceNames, StateMeasurement, Topic, Transport, TruthState,
+    ControllerTelemetry, CycleRecord, GpsSample, ImuSample, Message, MotorCommand, RunClockOffset,
+    RunEnv, RunOffset, ServiceNames, StateMeasurement, Topic, Transport, TruthState,
 };
 use rt_runtime::process::StopFlag;
 use rt_runtime::HistogramSummary;
@@ -136,8 +136,9 @@ impl Incoming {
             .collect()
     }
 
-    /// The offset (peer − this clock, ns) incoming stamps are mapped with now: 0 on one clock,
-    /// the join's on the joining side, else the live estimate (None until the first).
+    /// The offset (peer − this run clock, ns) incoming stamps are mapped with now: 0 on one
+    /// clock, the join's on the joining side, the steered run clock's reference on a plant
+    /// side that steers (the offset it holds), else the live estimate (None until the first).
     fn map_offset_now(&self) -> Option<f64> {
         if self.same_clock {
             return Some(0.0);
@@ -145,18 +146,20 @@ impl Incoming {
         if let Some(o) = self.fixed_offset_ns {
             return Some(o);
         }
-        self.live_offset_now()
+        let c = clock::lock(&self.clock);
+        c.discipline
+            .map(|d| d.reference_offset_ns)
+            .or_else(|| c.run_offset_now())
     }
 
-    /// The live estimate of the offset (what a frame's transit is judged with: the mapping's
-    /// fixed offset drifts away from the true one at the clocks' rate difference).
+    /// The live estimate of the run clocks' offset (what a frame's transit is judged with: a
+    /// fixed offset drifts away from the true one when the plant side runs free).
     fn live_offset_now(&self) -> Option<f64> {
         if self.same_clock {
             return Some(0.0);
         }
         clock::lock(&self.clock)
-            .estimate
-            .map(|e| e.offset_at(rt_runtime::now_ns()))
+            .run_offset_now()
             .or(self.fixed_offset_ns)
     }
 
@@ -343,14 +346,17 @@ pub fn publish_incoming(
         .iter()
         .map(|t| local_pub_of(*t, &node, env.names()))
         .collect::<Result<Vec<_>>>()?;
+    // This host's run clock, for its processes (only a steering plant side changes it).
+    let mut run_clock = RunClockPublisher::new(&node, env.names(), env.run_id())?;
     let _ = ready.send(());
     let run_id = env.run_id();
     let mut wake = vec![false; ports.len()];
     let mut pass: Vec<(u64, usize, Vec<u8>)> = Vec::with_capacity(64);
     let mut c = vec![TopicCounts::default(); ports.len()];
     while !stop.is_set() {
-        // The timeout only bounds how late the stop is seen.
+        // The timeout only bounds how late the stop is seen (and a new run-clock line).
         let _ = woken.recv_timeout(Duration::from_millis(50));
+        run_clock.publish_if_changed();
         // Everything pending is published before any reader is woken: the sensors publish a
         // GPS fix before the IMU sample of the same instant, and a data-triggered controller
         // woken by the IMU must find the fix there, as on one host.
@@ -410,6 +416,43 @@ pub fn publish_incoming(
             (t.suffix(), c)
         })
         .collect())
+}
+
+/// Publishes this host's run-clock line on `run_clock` when it changes.
+struct RunClockPublisher {
+    port: Publisher<Transport, RunClockOffset, ()>,
+    run_id: u64,
+    seq: u64,
+    last: RunOffset,
+}
+
+impl RunClockPublisher {
+    fn new(node: &Node<Transport>, names: &ServiceNames, run_id: u64) -> Result<Self> {
+        Ok(Self {
+            port: publisher(&open_service::<_, RunClockOffset>(node, names)?)?,
+            run_id,
+            seq: 0,
+            last: RunOffset::default(),
+        })
+    }
+
+    fn publish_if_changed(&mut self) {
+        let line = rt_runtime::clock::run_offset();
+        if line == self.last || line.anchor_host_ns == 0 {
+            return;
+        }
+        let now = rt_runtime::now_ns();
+        let m = RunClockOffset {
+            header: msgs::Header::new(self.run_id, self.seq, now, now),
+            anchor_host_ns: line.anchor_host_ns,
+            offset_ns: line.offset_ns,
+            rate_ppb: line.rate_ppb,
+        };
+        if self.port.send_copy(m).is_ok() {
+            self.seq += 1;
+            self.last = line;
+        }
+    }
 }
 
 /// One local subscriber of an outgoing topic.

@@ -53,6 +53,12 @@ enum Command {
 
 fn main() {
     let cli = Cli::parse();
+    // A test's clock skew (`QUAD_CLOCK_SKEW_PPM`): the supervisor's stamps on the same host
+    // clock as its children's.
+    if let Err(e) = rt_runtime::clock::init_from_env() {
+        eprintln!("error: {e}");
+        std::process::exit(2);
+    }
     let result = match cli.command {
         Command::Sim(a) => commands::sim::run(a),
         Command::Soak(a) => commands::soak::run(a),

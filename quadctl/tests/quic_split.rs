@@ -9,8 +9,7 @@
 mod common;
 
 use common::netns::{wait_for_plant_side, NetnsPair, ADDR_A};
-use common::{json, serial, short_scenario, text};
-use std::process::Command;
+use common::{json, serial, short_scenario};
 
 #[test]
 fn a_split_run_over_quic_datagrams_flies_as_one_host() {
@@ -28,14 +27,7 @@ fn a_split_run_over_quic_datagrams_flies_as_one_host() {
         d.join("ctrl"),
         d.join("creds"),
     );
-    let o = Command::new(&q)
-        .args(["run", "--scenario"])
-        .arg(&scen)
-        .arg("--out")
-        .arg(&one)
-        .output()
-        .expect("quadctl runs");
-    assert!(o.status.success(), "one-host run: {}", text(&o));
+    common::one_host_run(&q, &scen, &one);
 
     let creds_s = creds.to_str().expect("utf8");
     let mut p = net.side(

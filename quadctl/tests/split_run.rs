@@ -17,13 +17,6 @@ use std::time::{Duration, Instant};
 /// The controller side's CLOCK_MONOTONIC ahead of the plant side's (s).
 const SHIFT_S: i64 = 7;
 
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .and_then(|l| l.local_addr())
-        .map(|a| a.port())
-        .expect("a free port")
-}
-
 /// Until something accepts on `port` (bounded: a stalled VM pauses everything alike).
 fn wait_listening(port: u16) {
     let deadline = Instant::now() + Duration::from_secs(60);
@@ -54,14 +47,7 @@ fn a_split_run_across_shifted_clocks_flies_as_one_host_and_measures_the_offset()
     let scen = short_scenario(d, 20.0);
     let q = common::quadctl_bin();
     let (one, plant, ctrl) = (d.join("one"), d.join("plant"), d.join("ctrl"));
-    let o = Command::new(&q)
-        .args(["run", "--scenario"])
-        .arg(&scen)
-        .arg("--out")
-        .arg(&one)
-        .output()
-        .expect("quadctl runs");
-    assert!(o.status.success(), "one-host run: {}", text(&o));
+    common::one_host_run(&q, &scen, &one);
 
     // Root: the two sides in two network namespaces joined by a veth pair, over UDP (the
     // transport docs/hil.md gives a Pi); else both on loopback TCP.
@@ -74,7 +60,7 @@ fn a_split_run_across_shifted_clocks_flies_as_one_host_and_measures_the_offset()
     let (endpoint, port) = match &net {
         Some(_) => (format!("udp/{ADDR_A}:7447"), None),
         None => {
-            let port = free_port();
+            let port = common::free_port();
             (format!("tcp/127.0.0.1:{port}"), Some(port))
         }
     };

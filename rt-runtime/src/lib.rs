@@ -7,6 +7,7 @@
 //! Everything on the per-cycle path (`wait_next`, `record`, `after_work`, `run_cycle`) is
 //! free of allocation, locks, logging and I/O; set-up and reports are not, and run outside.
 
+pub mod clock;
 pub mod config;
 pub mod cycle;
 pub mod hgrm;
@@ -19,6 +20,7 @@ pub mod shell;
 pub mod timer;
 pub mod trigger;
 
+pub use clock::{host_now_ns, RunOffset};
 pub use config::{RtConfig, RtError, RtItem};
 pub use cycle::RtLoop;
 pub use monitor::{

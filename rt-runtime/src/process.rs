@@ -155,6 +155,11 @@ pub fn prepare_process(args: &ChildArgs) -> Result<(), i32> {
             return Err(exit::ORPHANED);
         }
     }
+    // A test's clock skew (inherited from the supervisor), before any stamp is taken.
+    crate::clock::init_from_env().map_err(|e| {
+        eprintln!("{e}");
+        exit::CONFIG
+    })?;
     Ok(())
 }
 

@@ -15,8 +15,8 @@ use msgs::iceoryx2::port::publisher::Publisher;
 use msgs::iceoryx2::port::subscriber::Subscriber;
 use msgs::iceoryx2::service::Service;
 use msgs::{
-    open_service, publisher, subscriber, HealthStats, Inbox, ProcessKind, RunControl, RunEnv,
-    ServiceError, ServiceNames, Transport,
+    open_service, publisher, subscriber, HealthStats, Inbox, ProcessKind, RunClockOffset,
+    RunControl, RunEnv, ServiceError, ServiceNames, Transport,
 };
 use serde::Serialize;
 use std::collections::BTreeMap;
@@ -53,14 +53,17 @@ pub trait RtTask {
     fn report(&mut self) -> (BTreeMap<String, TopicStats>, Self::Extra);
 }
 
-/// The ports every process has: the run's control topic and its health topic.
+/// The ports every process has: the run's control topic, its health topic and the run clock
+/// (published by a plant side's bridge only; followed by every process on that host).
 pub struct ShellPorts<S: Service> {
     run_id: u64,
     instance: u64,
     kind: ProcessKind,
     control_sub: Subscriber<S, RunControl, ()>,
     health_pub: Publisher<S, HealthStats, ()>,
+    run_clock_sub: Subscriber<S, RunClockOffset, ()>,
     pub control: Inbox<RunControl>,
+    pub run_clock: Inbox<RunClockOffset>,
     health_seq: u64,
     pub stop_requested: bool,
     pub send_errors: u64,
@@ -80,19 +83,32 @@ impl<S: Service> ShellPorts<S> {
             kind,
             control_sub: subscriber(&open_service::<S, RunControl>(node, names)?)?,
             health_pub: publisher(&open_service::<S, HealthStats>(node, names)?)?,
+            run_clock_sub: subscriber(&open_service::<S, RunClockOffset>(node, names)?)?,
             control: Inbox::new(run_id),
+            run_clock: Inbox::new(run_id),
             health_seq: 0,
             stop_requested: false,
             send_errors: 0,
         })
     }
 
-    /// Reads run control (stop requests). Allocation-free.
+    /// Reads run control (stop requests) and the run clock. Allocation-free.
     pub fn poll_control(&mut self) {
         while let Ok(Some(s)) = self.control_sub.receive() {
             let m = *s.payload();
             if self.control.accept(&m).is_ok() && m.stop_requested() {
                 self.stop_requested = true;
+            }
+        }
+        self.poll_run_clock();
+    }
+
+    /// Follows the run clock's offset, when this host's bridge steers one. Allocation-free.
+    pub fn poll_run_clock(&mut self) {
+        while let Ok(Some(s)) = self.run_clock_sub.receive() {
+            let m = *s.payload();
+            if self.run_clock.accept(&m).is_ok() {
+                crate::clock::set_run_offset(m.line());
             }
         }
     }
@@ -321,6 +337,9 @@ impl<'a> Process<'a> {
                 now_ns().saturating_sub(rt_started) as f64 * 1e-6
             );
         }
+        // The run clock first (a process restarted mid-run takes the newest offset from the
+        // topic's history before its first boundary).
+        ports.poll_run_clock();
         let health_every = (1_000_000_000 / period_ns).max(1);
         let mut prev_exec = 0u64;
         let mut injected_flagged = 0u64;
@@ -350,6 +369,9 @@ impl<'a> Process<'a> {
         // ---- after the loop: reports may allocate ----
         let (mut topics, extra) = task.report();
         topics.insert("control".to_string(), TopicStats::of(&ports.control));
+        if ports.run_clock.latest().is_some() || ports.run_clock.rejected > 0 {
+            topics.insert("run_clock".to_string(), TopicStats::of(&ports.run_clock));
+        }
         let report = ProcessReport {
             process: name.to_string(),
             instance: c.instance,

@@ -1,4 +1,4 @@
-//! Absolute-deadline periodic wake-ups on CLOCK_MONOTONIC.
+//! Absolute-deadline periodic wake-ups on the run clock ([`crate::clock`]: CLOCK_MONOTONIC on one host).
 //!
 //! Absolute sleeps (`TIMER_ABSTIME`) keep the phase: a relative sleep adds every cycle's
 //! execution and wake-up latency to the period and drifts. Boundaries are `start + k·period`,
@@ -12,43 +12,7 @@ pub const MIN_PERIOD_NS: u64 = 1_000;
 /// Longest period accepted.
 pub const MAX_PERIOD_NS: u64 = 10_000_000_000;
 
-const NS_PER_S: u64 = 1_000_000_000;
-
-/// CLOCK_MONOTONIC now, in ns (vDSO: no system call, no allocation).
-pub fn now_ns() -> u64 {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: `ts` is a valid, writable timespec; CLOCK_MONOTONIC always exists on Linux.
-    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
-    (ts.tv_sec as u64) * NS_PER_S + ts.tv_nsec as u64
-}
-
-/// Sleeps until CLOCK_MONOTONIC reaches `target_ns`. A signal (EINTR) sleeps again to the
-/// same target, so the caller never wakes early; a target in the past returns at once.
-pub fn sleep_until_ns(target_ns: u64) {
-    let ts = libc::timespec {
-        tv_sec: (target_ns / NS_PER_S) as libc::time_t,
-        tv_nsec: (target_ns % NS_PER_S) as libc::c_long,
-    };
-    loop {
-        // SAFETY: `ts` is a valid timespec; a null remainder is allowed with TIMER_ABSTIME.
-        let rc = unsafe {
-            libc::clock_nanosleep(
-                libc::CLOCK_MONOTONIC,
-                libc::TIMER_ABSTIME,
-                &ts,
-                std::ptr::null_mut(),
-            )
-        };
-        // clock_nanosleep returns the error number itself. Only EINTR is retried: any other
-        // error (EINVAL cannot happen with a normalized timespec) must not turn into a spin.
-        if rc != libc::EINTR {
-            return;
-        }
-    }
-}
+pub use crate::clock::{now_ns, sleep_until_ns};
 
 /// One wake-up of a [`PeriodicTimer`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]

@@ -27,9 +27,10 @@ pub enum Readiness {
 /// on this VM, longer than a deadline margin — so the data-triggered waits use this instead.
 /// A signal (EINTR) waits again for the rest of the time. Allocation-free.
 pub fn wait_readable(fd: i32, timeout_ns: u64) -> Readiness {
-    let end = crate::timer::now_ns().saturating_add(timeout_ns);
+    // The end on the raw clock the kernel waits on (the run clock may be skewed or steered).
+    let end = crate::clock::raw_of_run(crate::timer::now_ns().saturating_add(timeout_ns));
     loop {
-        let left = end.saturating_sub(crate::timer::now_ns());
+        let left = end.saturating_sub(crate::clock::raw_now_ns());
         let ts = libc::timespec {
             tv_sec: (left / 1_000_000_000) as libc::time_t,
             tv_nsec: (left % 1_000_000_000) as libc::c_long,

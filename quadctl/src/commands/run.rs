@@ -66,6 +66,11 @@ pub struct RunArgs {
     /// Both sides run on this host (one clock): stamps cross unmapped.
     #[arg(long, requires = "role")]
     pub same_clock: bool,
+    /// Plant side: run this host's clock free instead of steering it onto the controller's
+    /// rate (a diagnostic; over a long run the samples then slide off the controller's
+    /// boundaries by the two crystals' rate difference, docs/hil.md).
+    #[arg(long, requires = "role")]
+    pub free_run_clock: bool,
     /// The run's TLS credentials, for tls/ and quic/ endpoints: mutual TLS and access control. The plant
     /// side creates them on first use; the controller host needs ca.pem, controller.pem and
     /// controller.key from there (docs/hil.md) [default: ~/.config/quadctl/hil].
@@ -80,6 +85,9 @@ pub enum RoleArg {
 }
 
 pub fn run(a: RunArgs) -> Result<()> {
+    if a.free_run_clock && a.role != Some(RoleArg::Plant) {
+        bail!("--free-run-clock: only the plant side steers its clock (`--role plant`)");
+    }
     if a.role == Some(RoleArg::Controller) {
         // The plant side hosts the run: what it flies is decided there.
         for (flag, given) in [
@@ -119,6 +127,7 @@ pub fn run(a: RunArgs) -> Result<()> {
         connect: a.connect.clone(),
         join_timeout_s: a.join_timeout,
         same_clock: a.same_clock,
+        free_run_clock: a.free_run_clock,
         credentials: a.credentials.clone(),
     });
     a.rt.apply(o.rt_mut())?;

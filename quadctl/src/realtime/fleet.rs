@@ -227,6 +227,7 @@ mod tests {
             connect: vec!["tcp/[::1]:8000".into()],
             join_timeout_s: 10.0,
             same_clock: false,
+            free_run_clock: false,
             credentials: None,
         });
         let v2 = vehicle_options(&o, 2).expect("vehicle 2");
@@ -248,6 +249,7 @@ mod tests {
             connect: vec!["tcp/h:65535".into()],
             join_timeout_s: 10.0,
             same_clock: false,
+            free_run_clock: false,
             credentials: None,
         });
         assert!(vehicle_options(&o, 0).is_ok());

@@ -56,6 +56,8 @@ pub struct Split {
     pub join_timeout_s: f64,
     /// Both sides on one host: stamps cross unmapped.
     pub same_clock: bool,
+    /// Plant side: the run clock is not steered onto the controller's rate.
+    pub free_run_clock: bool,
     /// The run's TLS credentials (with `tls/` endpoints); default
     /// [`credentials::default_dir`].
     pub credentials: Option<std::path::PathBuf>,

@@ -333,6 +333,9 @@ fn start_split(
     if sp.same_clock {
         args.push("--same-clock".into());
     }
+    if sp.free_run_clock {
+        args.push("--free-run-clock".into());
+    }
     if sp
         .endpoints()?
         .iter()
@@ -1158,6 +1161,17 @@ pub fn table(summary: &RunSummary, timing: &Value) -> String {
             f("drift_ppm").map_or("-".into(), |d| format!("{d:.2} ppm")),
             clock["pings"],
             clock["unanswered"]
+        );
+    }
+    if let Some(d) = clock["discipline"].as_object() {
+        let f = |k: &str| d.get(k).and_then(Value::as_f64).unwrap_or(f64::NAN);
+        s += &format!(
+            "run clock steered onto the controller's: mean rate {:.2} ppm, correction {:.1} µs (error now {:.1} µs, max after 20 s {:.1} µs, {} updates)\n",
+            f("mean_rate_ppm"),
+            f("correction_ns") * 1e-3,
+            f("error_ns") * 1e-3,
+            f("max_error_after_settle_ns") * 1e-3,
+            d.get("updates").and_then(Value::as_u64).unwrap_or(0)
         );
     }
     // The link as this side saw it: per incoming topic, transit and what was lost.

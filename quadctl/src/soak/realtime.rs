@@ -1201,6 +1201,7 @@ pub fn run_realtime(
             connect: vec![link.connect()],
             join_timeout_s: 60.0,
             same_clock: false,
+            free_run_clock: false,
             credentials: None,
         });
         // This thread (the supervisor) and what it spawns run in the controller's namespace

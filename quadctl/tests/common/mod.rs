@@ -32,6 +32,26 @@ pub fn quadctl_bin() -> PathBuf {
     q
 }
 
+/// A TCP port nothing listens on now, on loopback.
+pub fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .map(|a| a.port())
+        .expect("a free port")
+}
+
+/// The one-host run of `scenario` into `out`, which a split run's tracking is judged against.
+pub fn one_host_run(q: &Path, scenario: &Path, out: &Path) {
+    let o = Command::new(q)
+        .args(["run", "--scenario"])
+        .arg(scenario)
+        .arg("--out")
+        .arg(out)
+        .output()
+        .expect("quadctl runs");
+    assert!(o.status.success(), "one-host run: {}", text(&o));
+}
+
 /// Runs `quadctl` with `args` to its end.
 pub fn quadctl(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_quadctl"))

@@ -1,0 +1,104 @@
+//! Two hosts whose crystals disagree (issue 15): the plant side's host clock runs 100 ppm fast
+//! (`QUAD_CLOCK_SKEW_PPM`: a time namespace can shift a clock but not skew it; 100 ppm is two
+//! ±50 ppm crystals at their worst). The controller's boundaries are on its own clock, so a
+//! plant pacing on its own crystal would slide its samples off them by 100 µs a second;
+//! run free (`--free-run-clock`) the samples came from the controller's future after ~10 s,
+//! were refused, and the controller went into its IMU-stale failsafe (docs/hil.md has the
+//! run). The plant side steers its run clock onto the controller's rate, and the split run
+//! flies as the one-host run does. Both sides on loopback TCP: no namespaces needed. Nothing
+//! here asserts a timing.
+
+mod common;
+
+use common::netns::{wait_for_plant_side, Side};
+use common::{json, serial, short_scenario};
+use std::process::{Command, Stdio};
+
+const SKEW_PPM: f64 = 100.0;
+
+#[test]
+fn a_plant_host_100_ppm_fast_is_steered_onto_the_controllers_clock_and_flies_as_one_host() {
+    let _g = serial();
+    let (_tmp, dir) = common::scratch_dir();
+    let d = dir.as_path();
+    // 30 s: 3 ms of drift, past the 1 ms a stamp may lead the clock and the 2.5 ms of slack.
+    let scen = short_scenario(d, 30.0);
+    let q = common::quadctl_bin();
+    let (one, plant, ctrl) = (d.join("one"), d.join("plant"), d.join("ctrl"));
+    common::one_host_run(&q, &scen, &one);
+
+    let endpoint = format!("tcp/127.0.0.1:{}", common::free_port());
+    let plant_side = Command::new(&q)
+        .args(common::plant_side_args(&scen, &plant, &endpoint))
+        .env("QUAD_CLOCK_SKEW_PPM", format!("{SKEW_PPM}"))
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("the plant side starts");
+    let mut plant_side = Side(Some(plant_side));
+    wait_for_plant_side(&plant);
+    let o = Command::new(&q)
+        .args(common::controller_side_args(&ctrl, &endpoint))
+        .output()
+        .expect("the controller side runs");
+    plant_side.both_succeeded(&o);
+
+    // The skew is real: the controller side measures the plant host's clock 100 ppm fast
+    // (the drift fit over the run; a few ppm of fit error).
+    let cc = &json(&ctrl.join("timing.json"))["bridge"]["report"]["clock"];
+    let drift = cc["estimate"]["drift_ppm"]
+        .as_f64()
+        .unwrap_or_else(|| panic!("no drift measured: {cc:#}"));
+    eprintln!("controller side: plant host drift {drift:.2} ppm (injected {SKEW_PPM})");
+    assert!((drift - SKEW_PPM).abs() < 10.0, "{cc:#}");
+
+    // The plant side steered: its run clock's rate against its host clock is the skew, and
+    // after the first 20 s the held offset stayed within the 250 µs a stamp may be off its
+    // instant (rt_controller::task::INSTANT_TOLERANCE_NS).
+    let pc = &json(&plant.join("timing.json"))["bridge"]["report"]["clock"];
+    let disc = &pc["discipline"];
+    let rate = disc["mean_rate_ppm"]
+        .as_f64()
+        .unwrap_or_else(|| panic!("the plant side did not steer: {pc:#}"));
+    let err = disc["max_error_after_settle_ns"].as_f64().expect("error");
+    eprintln!(
+        "plant side: run clock mean rate {rate:.2} ppm, correction {:.1} µs, max error after 20 s {:.1} µs, {} updates",
+        disc["correction_ns"].as_f64().unwrap_or(f64::NAN) * 1e-3,
+        err * 1e-3,
+        disc["updates"]
+    );
+    assert!((rate - SKEW_PPM).abs() < 10.0, "{pc:#}");
+    assert!(err < 250_000.0, "{pc:#}");
+    // Its processes followed the line the bridge published.
+    for p in ["plant-sim", "sensors"] {
+        let r = json(&plant.join(format!("proc/{p}.0.report.json")));
+        let rc = &r["topics"]["run_clock"];
+        assert!(
+            rc["received"].as_u64().unwrap_or(0) > 100 && rc["rejected"] == 0,
+            "{p} did not follow the run clock: {:#}",
+            r["topics"]
+        );
+    }
+
+    // The controller's samples stayed on its boundaries: no failsafe, no refused samples,
+    // and (nearly) every instant stepped on its own sample.
+    let t = &json(&ctrl.join("timing.json"))["processes"]["rt-controller"];
+    let task = &t["extra"][0]["task"];
+    let n = |k: &str| task[k].as_u64().unwrap_or(0);
+    eprintln!(
+        "controller: {} law steps, {} held, {} instants skipped, {} failsafe entries; input age p50/p99 {:.1}/{:.1} µs",
+        n("law_steps"),
+        n("held_measurements"),
+        n("instants_skipped"),
+        n("failsafe_entries"),
+        t["input_age"]["p50_ns"].as_f64().unwrap_or(f64::NAN) * 1e-3,
+        t["input_age"]["p99_ns"].as_f64().unwrap_or(f64::NAN) * 1e-3,
+    );
+    assert_eq!(n("failsafe_entries"), 0, "{task:#}");
+    assert!(n("law_steps") >= 2900, "{task:#}");
+    assert!(
+        n("held_measurements") + n("instants_skipped") <= n("law_steps") / 100,
+        "{task:#}"
+    );
+    common::tracks_as_one_host(&one, &[&plant, &ctrl]);
+}
