@@ -80,8 +80,12 @@ fn a_plant_host_100_ppm_fast_is_steered_onto_the_controllers_clock_and_flies_as_
         );
     }
 
-    // The controller's samples stayed on its boundaries: no failsafe, no refused samples,
-    // and (nearly) every instant stepped on its own sample.
+    // The controller's samples stayed on its boundaries: every one was accepted (run free,
+    // for 40 s, 3493 of them were refused once the plant's clock had run 1 ms
+    // ahead). Held instants and failsafes are printed, not asserted: they also come from CPU
+    // contention, which delays the bridges (normal priority) whatever the clocks do (under
+    // stress-ng on both cores a split run without skew held 85 instants steered and 173 with
+    // 5 failsafes free-running).
     let t = &json(&ctrl.join("timing.json"))["processes"]["rt-controller"];
     let task = &t["extra"][0]["task"];
     let n = |k: &str| task[k].as_u64().unwrap_or(0);
@@ -94,11 +98,15 @@ fn a_plant_host_100_ppm_fast_is_steered_onto_the_controllers_clock_and_flies_as_
         t["input_age"]["p50_ns"].as_f64().unwrap_or(f64::NAN) * 1e-3,
         t["input_age"]["p99_ns"].as_f64().unwrap_or(f64::NAN) * 1e-3,
     );
-    assert_eq!(n("failsafe_entries"), 0, "{task:#}");
     assert!(n("law_steps") >= 2900, "{task:#}");
+    let topics = &json(&ctrl.join("proc/rt-controller.0.report.json"))["topics"];
+    for topic in ["measured", "imu"] {
+        let c = &topics[topic];
+        assert_eq!(c["rejected"], 0, "{topic}: {c:#}");
+    }
     assert!(
-        n("held_measurements") + n("instants_skipped") <= n("law_steps") / 100,
-        "{task:#}"
+        topics["measured"]["received"].as_u64().unwrap_or(0) >= 2900,
+        "{topics:#}"
     );
     common::tracks_as_one_host(&one, &[&plant, &ctrl]);
 }
