@@ -142,11 +142,11 @@ impl ClockDiscipline {
         s.rate_ppm = rate * 1e-3;
         s.error_ns = error;
         s.updates += 1;
-        let span = host_ns.saturating_sub(self.started_ns) as f64;
-        if span > 0.0 {
-            s.mean_rate_ppm = (d_now - self.started_d_ns) as f64 / span * 1e6;
+        let span = host_ns.saturating_sub(self.started_ns);
+        if span > 0 {
+            s.mean_rate_ppm = (d_now - self.started_d_ns) as f64 / span as f64 * 1e6;
         }
-        if host_ns.saturating_sub(self.started_ns) >= SETTLE_NS {
+        if span >= SETTLE_NS {
             s.max_error_after_settle_ns = s.max_error_after_settle_ns.max(error.abs());
         }
         self.line

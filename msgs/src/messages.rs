@@ -576,33 +576,23 @@ impl_message!(RunControl, Topic::Control);
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend, Pod, Zeroable, Serialize)]
 #[type_name("quad::RunClockOffset")]
 pub struct RunClockOffset {
-    /// `stamp_ns`: the anchor on the run clock; `seq`: the update's number.
+    /// `stamp_ns`: when it was published, on the run clock; `seq`: the update's number.
     pub header: Header,
-    pub anchor_host_ns: u64,
-    pub offset_ns: i64,
-    pub rate_ppb: i64,
+    pub line: crate::RunOffset,
 }
 
 /// Largest |rate| of a run-clock offset (ppb): 1000 ppm.
 pub const RUN_CLOCK_MAX_RATE_PPB: i64 = 1_000_000;
 
 impl RunClockOffset {
-    pub fn line(&self) -> crate::RunOffset {
-        crate::RunOffset {
-            anchor_host_ns: self.anchor_host_ns,
-            offset_ns: self.offset_ns,
-            rate_ppb: self.rate_ppb,
-        }
-    }
-
     fn check_payload(&self) -> Result<(), InvalidReason> {
-        if self.rate_ppb.abs() > RUN_CLOCK_MAX_RATE_PPB {
+        if self.line.rate_ppb.abs() > RUN_CLOCK_MAX_RATE_PPB {
             return Err(InvalidReason::OutOfRange {
                 field: "run_clock.rate_ppb",
                 allowed: "-1000000..=1000000 ppb (1000 ppm)",
             });
         }
-        if self.anchor_host_ns == 0 {
+        if self.line.anchor_host_ns == 0 {
             return Err(InvalidReason::OutOfRange {
                 field: "run_clock.anchor_host_ns",
                 allowed: "> 0 (a host clock instant)",

@@ -1,10 +1,25 @@
 //! The run clock's offset from a host's clock (issue 15): a line, so the processes following it
 //! agree on it at every instant. `rt_runtime::clock` applies it.
 
+use iceoryx2::prelude::ZeroCopySend;
+
 const PPB: i128 = 1_000_000_000;
 
 /// The run clock's offset from the host clock: D(h) = `offset_ns` + `rate_ppb`·(h − anchor)/1e9.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[repr(C)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    Default,
+    serde::Serialize,
+    serde::Deserialize,
+    bytemuck::Pod,
+    bytemuck::Zeroable,
+    ZeroCopySend,
+)]
 pub struct RunOffset {
     /// Host time the line is anchored at (ns).
     pub anchor_host_ns: u64,

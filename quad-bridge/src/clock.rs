@@ -52,10 +52,6 @@ pub struct ClockState {
     /// The plant side steering its run clock onto the controller's rate (None: not steered,
     /// the controller side, `--free-run-clock`, or no estimate yet).
     pub discipline: Option<DisciplineStatus>,
-    /// The run clock's offset D from the host clock at the end (ns), and its range.
-    pub run_offset_ns: i64,
-    pub run_offset_min_ns: Option<i64>,
-    pub run_offset_max_ns: Option<i64>,
 }
 
 impl ClockState {
@@ -172,11 +168,6 @@ pub fn ping_once(
     }
 }
 
-/// The estimate the discipline starts from: as settled as the one a join maps t0 with
-/// (`join`), so the run clock's reference is not a first, congested exchange.
-const DISCIPLINE_START_EXCHANGES: u64 = 24;
-const DISCIPLINE_START_UNCERTAINTY_NS: f64 = 250_000.0;
-
 /// Where the steered line is kept for a restarted bridge: `<run-dir>/proc/run_clock.json`.
 const LINE_FILE: &str = "run_clock.json";
 /// How often the line is written there (host ns).
@@ -185,9 +176,8 @@ const LINE_SAVE_EVERY_NS: u64 = 1_000_000_000;
 #[derive(Debug, Serialize, serde::Deserialize)]
 struct SavedLine {
     run_id: u64,
-    anchor_host_ns: u64,
-    offset_ns: i64,
-    rate_ppb: i64,
+    #[serde(flatten)]
+    line: msgs::RunOffset,
 }
 
 /// Steers this host's run clock after an exchange (plant side): starts once the estimate has
@@ -209,12 +199,7 @@ impl RunClockSteering {
             .ok()
             .and_then(|b| serde_json::from_slice::<SavedLine>(&b).ok())
             .filter(|l| l.run_id == run_id);
-        if let Some(l) = saved {
-            let line = msgs::RunOffset {
-                anchor_host_ns: l.anchor_host_ns,
-                offset_ns: l.offset_ns,
-                rate_ppb: l.rate_ppb,
-            };
+        if let Some(SavedLine { line, .. }) = saved {
             set_run_offset(line);
             eprintln!(
                 "quad-bridge: continuing the run clock's line of the bridge before (D {:.1} µs, {:.2} ppm)",
@@ -238,9 +223,7 @@ impl RunClockSteering {
         self.saved_at = h;
         let l = SavedLine {
             run_id: self.run_id,
-            anchor_host_ns: line.anchor_host_ns,
-            offset_ns: line.offset_ns,
-            rate_ppb: line.rate_ppb,
+            line,
         };
         if let Err(e) = rt_runtime::process::write_json(&self.path, &l) {
             eprintln!("quad-bridge: {}: {e}", self.path.display());
@@ -256,8 +239,10 @@ impl RunClockSteering {
         let theta = e.offset_at(h) - peer;
         let d = match &mut self.discipline {
             None => {
-                if e.exchanges < DISCIPLINE_START_EXCHANGES
-                    || e.uncertainty_ns > DISCIPLINE_START_UNCERTAINTY_NS
+                // As settled as the estimate a join maps t0 with, so the reference is not a
+                // first, congested exchange.
+                if e.exchanges < crate::join::JOIN_EXCHANGES as u64
+                    || e.uncertainty_ns > crate::join::JOIN_MAX_UNCERTAINTY_NS
                 {
                     return;
                 }
@@ -290,14 +275,7 @@ pub fn ping_loop(
         if let Some(st) = &mut steer {
             st.step(&state);
         }
-        let settled = {
-            let mut s = lock(&state);
-            let d = run_offset().at(host_now_ns());
-            s.run_offset_ns = d;
-            s.run_offset_min_ns = Some(s.run_offset_min_ns.map_or(d, |m| m.min(d)));
-            s.run_offset_max_ns = Some(s.run_offset_max_ns.map_or(d, |m| m.max(d)));
-            s.pings >= FAST_EXCHANGES
-        };
+        let settled = lock(&state).pings >= FAST_EXCHANGES;
         std::thread::sleep(if settled { SLOW } else { FAST });
     }
 }

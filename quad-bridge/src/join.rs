@@ -21,13 +21,13 @@ use zenoh::Wait;
 /// Exchanges measured before t0 is mapped, at 10 ms spacing: at least the first number, then
 /// on until the offset's bound is within [`JOIN_MAX_UNCERTAINTY_NS`], at most the second and never
 /// past [`JOIN_LEAVE_BEFORE_T0_NS`] before t0.
-const JOIN_EXCHANGES: usize = 24;
+pub(crate) const JOIN_EXCHANGES: usize = 24;
 const JOIN_MAX_EXCHANGES: usize = 300;
 /// t0 is mapped once the offset is known this well (ns). The controller's cycle boundaries are
 /// t0 + k·period on its clock, so an error in t0 moves every sample against its instant by as
 /// much; the controller takes a sample within 250 µs of its instant as that instant's
 /// (`rt_controller::task`), and the offset keeps wandering by tens of µs after the join.
-const JOIN_MAX_UNCERTAINTY_NS: f64 = 250_000.0;
+pub(crate) const JOIN_MAX_UNCERTAINTY_NS: f64 = 250_000.0;
 /// The measuring stops, whatever the bound, once t0 is this close (ns): the joining side's
 /// supervisor still has to start its processes. On a slow link (a 4 ms round trip bounds the
 /// offset to ±2 ms at best) the bound is never reached, and lost pings wait out their timeout.

@@ -444,9 +444,7 @@ impl RunClockPublisher {
         let now = rt_runtime::now_ns();
         let m = RunClockOffset {
             header: msgs::Header::new(self.run_id, self.seq, now, now),
-            anchor_host_ns: line.anchor_host_ns,
-            offset_ns: line.offset_ns,
-            rate_ppb: line.rate_ppb,
+            line,
         };
         if self.port.send_copy(m).is_ok() {
             self.seq += 1;

@@ -108,7 +108,7 @@ impl<S: Service> ShellPorts<S> {
         while let Ok(Some(s)) = self.run_clock_sub.receive() {
             let m = *s.payload();
             if self.run_clock.accept(&m).is_ok() {
-                crate::clock::set_run_offset(m.line());
+                crate::clock::set_run_offset(m.line);
             }
         }
     }
