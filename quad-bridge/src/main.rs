@@ -58,7 +58,7 @@ struct Args {
     #[arg(long)]
     connect: Vec<String>,
     /// How often the local topics that do not notify are polled (µs); the others (IMU, truth,
-    /// measurement) leave as they are published.
+    /// measurement, motor commands) leave as they are published.
     #[arg(long, default_value_t = 100)]
     poll_us: u64,
     /// Both sides read the same clock (one host): relay stamps unmapped.

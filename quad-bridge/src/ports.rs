@@ -61,10 +61,14 @@ pub struct TopicCounts {
 /// 8 IMU periods ride out a hiccup of the publisher thread; older ones are stale anyway.
 const QUEUE: usize = 8;
 
-/// Topics whose readers sleep on an event: the bridge notifies after publishing them, as the
-/// local publisher would.
+/// Topics whose publishers notify an event: the bridge notifies after publishing them, as the
+/// local publisher would, and the sending side sleeps on them (rt-controller notifies after
+/// each motor command).
 fn notifies(topic: Topic) -> bool {
-    matches!(topic, Topic::Imu | Topic::Measured | Topic::Truth)
+    matches!(
+        topic,
+        Topic::Imu | Topic::Measured | Topic::Truth | Topic::Motor
+    )
 }
 
 /// The incoming side's shared state (Zenoh's threads offer, the publisher thread takes).

@@ -1,8 +1,9 @@
 //! `quadctl bench --bridge` (issue 15): the one-way latency of an IMU sample from an iceoryx2
 //! publisher on one "host" to an iceoryx2 subscriber on the other, through two `quad-bridge`s
-//! and Zenoh, against a plain UDP relay of the same bytes, in one run, message by message
-//! alternated, beside cyclictest. As root the two hosts are two network namespaces joined by a
-//! veth pair (the bridges and the relay's sockets inside; iceoryx2, shared memory, is not
+//! and Zenoh, over `udp/` and over `quic/` (TLS 1.3 datagrams with the run's credentials,
+//! made for the bench in its scratch directory), against a plain UDP relay of the same bytes,
+//! in one run, message by message in turn, beside cyclictest. As root the two hosts are two
+//! network namespaces joined by a veth pair (the bridges and the relay's sockets inside; iceoryx2, shared memory, is not
 //! namespaced); else both on loopback. Each path has its own two iceoryx2 roots, so neither
 //! sees the other's samples. Never asserts a timing.
 
@@ -26,8 +27,9 @@ const RUN: u64 = 0xb1d9_e000_0001;
 const PREFIX: &str = "qbb";
 const ADDR_A: &str = "10.214.0.1";
 const ADDR_B: &str = "10.214.0.2";
-/// Zenoh's port on side A, the relay's on side B (inside the namespaces).
+/// Zenoh's ports on side A (udp/, quic/), the relay's on side B (inside the namespaces).
 const ZENOH_PORT: u16 = 7447;
+const QUIC_PORT: u16 = 7448;
 const RELAY_PORT: u16 = 7450;
 /// Time between two messages: each has the link to itself.
 const SPACING_NS: u64 = 1_000_000;
@@ -163,9 +165,13 @@ fn spawn_bridge(
     env: &RunEnv,
     side: usize,
     endpoint: &str,
+    tls_dir: Option<&Path>,
 ) -> Result<Kid> {
     let run_dir = env.root().join("run");
     let mut c = link.command(side, &cfg.bridge_bin);
+    if let Some(d) = tls_dir {
+        c.arg("--tls-dir").arg(d);
+    }
     c.args(["--run-id", &format!("0x{RUN:x}"), "--prefix", PREFIX])
         .arg("--ipc-root")
         .arg(env.root())
@@ -353,23 +359,39 @@ pub fn run(cfg: &BridgeBenchConfig) -> Result<BridgeBenchOutcome> {
         std::fs::remove_dir_all(&base)?;
     }
     let _clean = Cleanup(base.clone());
-    let [za, zb, ua, ub] = ["za", "zb", "ua", "ub"].map(|n| host_env(&base, n));
-    let (za, zb, ua, ub) = (za?, zb?, ua?, ub?);
+    let qport = match link.ns {
+        Some(_) => QUIC_PORT,
+        None => free_udp_port()?,
+    };
+    let [za, zb, qa, qb, ua, ub] = ["za", "zb", "qa", "qb", "ua", "ub"].map(|n| host_env(&base, n));
+    let (za, zb, qa, qb, ua, ub) = (za?, zb?, qa?, qb?, ua?, ub?);
     let endpoint = format!("udp/{}:{zport}", link.addr[0]);
-    let _ba = spawn_bridge(&link, cfg, &za, 0, &endpoint)?;
+    let _ba = spawn_bridge(&link, cfg, &za, 0, &endpoint, None)?;
+    // quic/: the run's credentials, made here (both "hosts" share the directory, as both
+    // roles on one machine do).
+    let creds = base.join("credentials");
+    crate::realtime::credentials::create(&creds)?;
+    let quic = format!("quic/{}:{qport}", link.addr[0]);
+    let _qa = spawn_bridge(&link, cfg, &qa, 0, &quic, Some(&creds))?;
     std::thread::sleep(Duration::from_millis(300));
-    let _bb = spawn_bridge(&link, cfg, &zb, 1, &endpoint)?;
+    let _bb = spawn_bridge(&link, cfg, &zb, 1, &endpoint, None)?;
+    let _qb = spawn_bridge(&link, cfg, &qb, 1, &quic, Some(&creds))?;
     let stop = Arc::new(AtomicBool::new(false));
     let relay = spawn_relay(&link, [ua.clone(), ub.clone()], rport, &stop);
     let (na, nb) = (
         za.node("bench-a", Role::Child)?,
         zb.node("bench-b", Role::Child)?,
     );
+    let (nqa, nqb) = (
+        qa.node("bench-qa", Role::Child)?,
+        qb.node("bench-qb", Role::Child)?,
+    );
     let (nua, nub) = (
         ua.node("bench-ua", Role::Child)?,
         ub.node("bench-ub", Role::Child)?,
     );
     let mut zenoh = open_path("zenoh", &za, &zb, &na, &nb)?;
+    let mut zquic = open_path("zenoh-quic", &qa, &qb, &nqa, &nqb)?;
     let mut udp = open_path("udp", &ua, &ub, &nua, &nub)?;
 
     let (count, warmup) = if cfg.quick {
@@ -382,7 +404,7 @@ pub fn run(cfg: &BridgeBenchConfig) -> Result<BridgeBenchOutcome> {
     // Both links up: a message through each (the Zenoh session takes up to a few seconds).
     let deadline = Instant::now() + Duration::from_secs(60);
     let mut seq = 1u64;
-    for p in [&mut zenoh, &mut udp] {
+    for p in [&mut zenoh, &mut zquic, &mut udp] {
         while p.trip(seq).is_none() {
             seq += 1;
             if Instant::now() > deadline {
@@ -399,19 +421,20 @@ pub fn run(cfg: &BridgeBenchConfig) -> Result<BridgeBenchOutcome> {
     }
     let started = Instant::now();
     let mut next = now_ns();
-    for i in 0..2 * (warmup + count) {
-        // Alternated, and which goes first swapped every pair: neither path always follows
-        // the other.
-        let p = if (i ^ (i >> 1)) & 1 == 0 {
-            &mut zenoh
-        } else {
-            &mut udp
+    for i in 0..3 * (warmup + count) {
+        // In turn, the order of the three rotated every round: no path always follows the
+        // same other one.
+        let round = i / 3;
+        let p = match (i + round) % 3 {
+            0 => &mut zenoh,
+            1 => &mut zquic,
+            _ => &mut udp,
         };
         next += SPACING_NS;
         rt_runtime::sleep_until_ns(next);
         seq += 1;
         let r = p.trip(seq);
-        if i >= 2 * warmup {
+        if i >= 3 * warmup {
             match r {
                 Some(ns) => {
                     let _ = p.hist.record(ns.max(1));
@@ -431,8 +454,11 @@ pub fn run(cfg: &BridgeBenchConfig) -> Result<BridgeBenchOutcome> {
             Err(_) => bail!("a relay thread panicked"),
         }
     }
-    let (sz, su) = (Summary::of(&zenoh.hist), Summary::of(&udp.hist));
-    let ratio = |a: u64, b: u64| if b > 0 { a as f64 / b as f64 } else { f64::NAN };
+    let (sz, sq, su) = (
+        Summary::of(&zenoh.hist),
+        Summary::of(&zquic.hist),
+        Summary::of(&udp.hist),
+    );
     let ct = ct.unwrap_or_else(|e| json!({ "error": format!("{e:#}") }));
     let report = json!({
         "link": link.name(),
@@ -443,26 +469,35 @@ pub fn run(cfg: &BridgeBenchConfig) -> Result<BridgeBenchOutcome> {
         "wall_s": wall_s,
         "measuring_thread": rt,
         "zenoh": { "one_way": sz, "lost": zenoh.lost, "path": "iceoryx2 -> quad-bridge (plant) -> Zenoh udp -> quad-bridge (controller) -> iceoryx2" },
+        "zenoh_quic": { "one_way": sq, "lost": zquic.lost, "path": "iceoryx2 -> quad-bridge (plant) -> Zenoh quic (TLS 1.3 datagrams, mutual TLS) -> quad-bridge (controller) -> iceoryx2" },
         "udp": { "one_way": su, "lost": udp.lost, "path": "iceoryx2 -> relay thread -> UDP datagram -> relay thread -> iceoryx2" },
-        "ratio_zenoh_over_udp": {
-            "p50": ratio(sz.p50_ns, su.p50_ns),
-            "p90": ratio(sz.p90_ns, su.p90_ns),
-            "p99": ratio(sz.p99_ns, su.p99_ns),
-            "p999": ratio(sz.p999_ns, su.p999_ns),
-            "max": ratio(sz.max_ns, su.max_ns),
-        },
+        "ratio_zenoh_over_udp": ratios(&sz, &su),
+        "ratio_zenoh_quic_over_udp": ratios(&sq, &su),
         "target_p50_us": 250,
         "cyclictest_1khz": ct,
         "notes": notes,
     });
-    let table = table(&report, &sz, &su);
+    let table = table(&report, &sz, &sq, &su);
     Ok(BridgeBenchOutcome {
         report,
         table,
         hists: vec![
             ("bridge-zenoh".into(), zenoh.hist),
+            ("bridge-zenoh-quic".into(), zquic.hist),
             ("bridge-udp".into(), udp.hist),
         ],
+    })
+}
+
+/// Percentile by percentile, `a` over `b`.
+fn ratios(a: &Summary, b: &Summary) -> Value {
+    let ratio = |a: u64, b: u64| if b > 0 { a as f64 / b as f64 } else { f64::NAN };
+    json!({
+        "p50": ratio(a.p50_ns, b.p50_ns),
+        "p90": ratio(a.p90_ns, b.p90_ns),
+        "p99": ratio(a.p99_ns, b.p99_ns),
+        "p999": ratio(a.p999_ns, b.p999_ns),
+        "max": ratio(a.max_ns, b.max_ns),
     })
 }
 
@@ -474,7 +509,7 @@ impl Drop for Cleanup {
     }
 }
 
-fn table(r: &Value, sz: &Summary, su: &Summary) -> String {
+fn table(r: &Value, sz: &Summary, sq: &Summary, su: &Summary) -> String {
     let row = |name: &str, s: &Summary, lost: &Value| {
         let [a, b, c, d, e] = s.row_us();
         format!(
@@ -490,21 +525,30 @@ fn table(r: &Value, sz: &Summary, su: &Summary) -> String {
         r["messages_per_path"],
         "path (µs)", "count", "lost", "p50", "p90", "p99", "p99.9", "max"
     );
-    t += &row("zenoh (quad-bridge)", sz, &r["zenoh"]["lost"]);
+    t += &row("zenoh udp/ (quad-bridge)", sz, &r["zenoh"]["lost"]);
+    t += &row("zenoh quic/ (quad-bridge)", sq, &r["zenoh_quic"]["lost"]);
     t += &row("plain UDP relay", su, &r["udp"]["lost"]);
-    let q = &r["ratio_zenoh_over_udp"];
     let f = |v: &Value| v.as_f64().map_or("-".into(), |x| format!("{x:.2}"));
-    t += &format!(
-        "ratio zenoh/udp: p50 {}, p99 {}, p99.9 {}; target p50 <= 250 µs: {}\n",
-        f(&q["p50"]),
-        f(&q["p99"]),
-        f(&q["p999"]),
-        if (sz.p50_ns as f64) <= 250_000.0 && sz.count > 0 {
+    let met = |s: &Summary| {
+        if (s.p50_ns as f64) <= 250_000.0 && s.count > 0 {
             "met"
         } else {
             "NOT met"
         }
-    );
+    };
+    for (name, key, s) in [
+        ("zenoh udp/", "ratio_zenoh_over_udp", sz),
+        ("zenoh quic/", "ratio_zenoh_quic_over_udp", sq),
+    ] {
+        let q = &r[key];
+        t += &format!(
+            "ratio {name} over plain UDP: p50 {}, p99 {}, p99.9 {}; target p50 <= 250 µs: {}\n",
+            f(&q["p50"]),
+            f(&q["p99"]),
+            f(&q["p999"]),
+            met(s)
+        );
+    }
     let c = &r["cyclictest_1khz"];
     match c.get("summary_us") {
         Some(s) => {

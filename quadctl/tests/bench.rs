@@ -305,11 +305,12 @@ fn quick_bench_produces_every_figure() {
     }
 }
 
-/// `quadctl bench --bridge --quick` (issue 15): both paths measured message by message, every
-/// message accounted for (arrived or lost), the percentile files written, cyclictest beside
-/// them when installed. As root, across a veth pair between two namespaces.
+/// `quadctl bench --bridge --quick` (issue 15): the three paths (Zenoh over udp/ and quic/, a
+/// plain UDP relay) measured message by message, every message accounted for (arrived or
+/// lost), the percentile files written, cyclictest beside them when installed. As root,
+/// across a veth pair between two namespaces.
 #[test]
-fn bridge_bench_measures_both_paths_and_accounts_for_every_message() {
+fn bridge_bench_measures_every_path_and_accounts_for_every_message() {
     let quadctl = PathBuf::from(env!("CARGO_BIN_EXE_quadctl"));
     let dir = tempfile::tempdir().expect("tempdir");
     let out = dir.path().join("bridge");
@@ -329,7 +330,7 @@ fn bridge_bench_measures_both_paths_and_accounts_for_every_message() {
     let text = std::fs::read_to_string(out.join("bridge.json")).expect("bridge.json");
     let r: Value = serde_json::from_str(&text).expect("bridge.json is JSON");
     let n = get(&r, "messages_per_path").as_u64().expect("count");
-    for path in ["zenoh", "udp"] {
+    for path in ["zenoh", "zenoh_quic", "udp"] {
         let s = get(&r, &format!("{path}.one_way"));
         summary(s, path);
         let lost = get(&r, &format!("{path}.lost")).as_u64().expect("lost");
@@ -339,7 +340,12 @@ fn bridge_bench_measures_both_paths_and_accounts_for_every_message() {
         assert!(lost * 100 <= n, "{path}: {lost} of {n} lost: {r:#}");
     }
     ratios(get(&r, "ratio_zenoh_over_udp"), "ratio");
-    for f in ["bridge-zenoh.hgrm", "bridge-udp.hgrm"] {
+    ratios(get(&r, "ratio_zenoh_quic_over_udp"), "ratio quic");
+    for f in [
+        "bridge-zenoh.hgrm",
+        "bridge-zenoh-quic.hgrm",
+        "bridge-udp.hgrm",
+    ] {
         let t = std::fs::read_to_string(out.join(f)).expect(f);
         assert!(t.lines().count() > 5, "{f}:\n{t}");
     }

@@ -10,12 +10,13 @@
 use crate::task::{ControllerTask, CycleInput, CycleOutput, MeasurementSource};
 use msgs::iceoryx2::node::Node;
 use msgs::iceoryx2::port::listener::Listener;
+use msgs::iceoryx2::port::notifier::Notifier;
 use msgs::iceoryx2::port::publisher::Publisher;
 use msgs::iceoryx2::port::subscriber::Subscriber;
 use msgs::iceoryx2::prelude::FileDescriptorBased;
 use msgs::iceoryx2::service::Service;
 use msgs::{
-    drain_into, listener, open_event, open_service, publisher, subscriber, BaroSample,
+    drain_into, listener, notifier, open_event, open_service, publisher, subscriber, BaroSample,
     ControllerTelemetry, CycleRecord, CycleSamples, CycleStart, Drained, GpsSample, Header,
     ImuSample, Inbox, Message, MotorCommand, ServiceError, ServiceNames, StateMeasurement, Topic,
     MAX_CYCLE_PARTS,
@@ -53,6 +54,9 @@ pub struct ControllerNode<S: Service> {
     meas_sub: Subscriber<S, StateMeasurement, ()>,
     baro_sub: Subscriber<S, BaroSample, ()>,
     motor_pub: Publisher<S, MotorCommand, ()>,
+    /// Wakes a split run's bridge as each command is published (it sleeps on the event
+    /// instead of polling; on one host nothing listens).
+    motor_ready: Notifier<S>,
     telemetry_pub: Publisher<S, ControllerTelemetry, ()>,
     cycle_pub: Publisher<S, CycleRecord, ()>,
     /// The current cycle's record, packed after the task ran (set-up allocates it).
@@ -114,6 +118,7 @@ where
             meas_sub: subscriber(&meas_svc)?,
             baro_sub: subscriber(&baro_svc)?,
             motor_pub: publisher(&motor_svc)?,
+            motor_ready: notifier(&open_event(node, names, Topic::Motor)?)?,
             telemetry_pub: publisher(&tel_svc)?,
             cycle_pub: publisher(&cycle_svc)?,
             record_parts: Box::new([CycleRecord::default(); MAX_CYCLE_PARTS]),
@@ -271,6 +276,9 @@ where
             self.last_sensor_to_command_ns = None;
             self.last_publish_to_command_ns = None;
         } else {
+            if self.motor_ready.notify().is_err() {
+                self.send_errors += 1;
+            }
             self.last_sensor_to_command_ns = (cmd.source_stamp_ns > 0)
                 .then(|| cmd.header.publish_ns.saturating_sub(cmd.source_stamp_ns));
             self.last_publish_to_command_ns = self
