@@ -118,6 +118,9 @@ fn check_tls(endpoints: &[Endpoint], tls_dir: Option<&std::path::Path>, role: Ro
 }
 
 fn main() {
+    // Zenoh's own log (links opened and closed, reconnects) on stderr, only when RUST_LOG
+    // asks for it: a diagnostic, off in a normal run.
+    zenoh::try_init_log_from_env();
     std::process::exit(match run(Args::parse()) {
         Ok(()) => exit::OK,
         Err(e) => {
@@ -149,6 +152,37 @@ struct Report {
     clock: clock::ClockState,
     /// The session as joined (t0 on this host's clock).
     session: Option<bridge::session::Joined>,
+    /// How the link was watched and re-made after a loss.
+    link_timing: quad_bridge::LinkTiming,
+    /// The scheduling the bridge started with, which every thread it and Zenoh start
+    /// inherits (the supervisor asks for SCHED_FIFO; without the privilege it is normal).
+    scheduling: Scheduling,
+}
+
+#[derive(serde::Serialize)]
+struct Scheduling {
+    policy: &'static str,
+    priority: i32,
+}
+
+impl Scheduling {
+    fn of_this_thread() -> Self {
+        // SAFETY: both calls only read the calling thread's scheduling into a local.
+        let (policy, mut param) = (
+            unsafe { libc::sched_getscheduler(0) },
+            libc::sched_param { sched_priority: 0 },
+        );
+        let got = unsafe { libc::sched_getparam(0, &mut param) } == 0;
+        Self {
+            policy: match policy {
+                libc::SCHED_FIFO => "fifo",
+                libc::SCHED_RR => "rr",
+                libc::SCHED_OTHER => "other",
+                _ => "unknown",
+            },
+            priority: if got { param.sched_priority } else { -1 },
+        }
+    }
 }
 
 fn run(a: Args) -> Result<()> {
@@ -156,6 +190,7 @@ fn run(a: Args) -> Result<()> {
     if let Err(code) = rt_runtime::process::prepare_process(&a.child) {
         std::process::exit(code);
     }
+    let scheduling = Scheduling::of_this_thread();
     let role = Role::from(a.role);
     let vehicle = VehicleId::new(&a.vehicle)?;
     let listen = a
@@ -379,6 +414,8 @@ fn run(a: Args) -> Result<()> {
         same_clock: a.same_clock,
         clock: clock::lock(&clock_state).clone(),
         session: joined,
+        link_timing: quad_bridge::LINK_TIMING,
+        scheduling,
     };
     // proc/bridge.<instance>.report.json, renamed into place as every process's report;
     // before the session is closed, which can hang over QUIC (eclipse-zenoh/zenoh#1267: seen

@@ -1,12 +1,12 @@
-//! Two hosts whose crystals disagree (issue 15): the plant side's host clock runs 100 ppm fast
-//! (`QUAD_CLOCK_SKEW_PPM`: a time namespace can shift a clock but not skew it; 100 ppm is two
-//! ±50 ppm crystals at their worst). The controller's boundaries are on its own clock, so a
-//! plant pacing on its own crystal would slide its samples off them by 100 µs a second;
-//! run free (`--free-run-clock`) the samples came from the controller's future after ~10 s,
-//! were refused, and the controller went into its IMU-stale failsafe (docs/hil.md has the
-//! run). The plant side steers its run clock onto the controller's rate, and the split run
-//! flies as the one-host run does. Both sides on loopback TCP: no namespaces needed. Nothing
-//! here asserts a timing.
+//! Two hosts whose crystals disagree (issue 15): the plant side's host clock runs 100 ppm fast,
+//! or 100 ppm slow (`QUAD_CLOCK_SKEW_PPM`: a time namespace can shift a clock but not skew it;
+//! 100 ppm is two ±50 ppm crystals at their worst). The controller's boundaries are on its own
+//! clock, so a plant pacing on its own crystal would slide its samples off them by 100 µs a
+//! second: ahead (run free, `--free-run-clock`, the samples came from the controller's future
+//! after ~10 s, were refused, and the controller went into its IMU-stale failsafe; docs/hil.md
+//! has the run) or behind, towards the controller's deadline. The plant side steers its run
+//! clock onto the controller's rate, and the split run flies as the one-host run does. Both
+//! sides on loopback TCP: no namespaces needed. Nothing here asserts a timing.
 
 mod common;
 
@@ -14,10 +14,18 @@ use common::netns::{wait_for_plant_side, Side};
 use common::{json, serial, short_scenario};
 use std::process::{Command, Stdio};
 
-const SKEW_PPM: f64 = 100.0;
-
 #[test]
 fn a_plant_host_100_ppm_fast_is_steered_onto_the_controllers_clock_and_flies_as_one_host() {
+    fly_with_the_plant_host_skewed(100.0);
+}
+
+#[test]
+fn a_plant_host_100_ppm_slow_is_steered_too() {
+    fly_with_the_plant_host_skewed(-100.0);
+}
+
+fn fly_with_the_plant_host_skewed(skew_ppm: f64) {
+    eprintln!("plant host clock skewed {skew_ppm:+} ppm");
     let _g = serial();
     let (_tmp, dir) = common::scratch_dir();
     let d = dir.as_path();
@@ -30,7 +38,7 @@ fn a_plant_host_100_ppm_fast_is_steered_onto_the_controllers_clock_and_flies_as_
     let endpoint = format!("tcp/127.0.0.1:{}", common::free_port());
     let plant_side = Command::new(&q)
         .args(common::plant_side_args(&scen, &plant, &endpoint))
-        .env("QUAD_CLOCK_SKEW_PPM", format!("{SKEW_PPM}"))
+        .env("QUAD_CLOCK_SKEW_PPM", format!("{skew_ppm}"))
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
@@ -43,14 +51,14 @@ fn a_plant_host_100_ppm_fast_is_steered_onto_the_controllers_clock_and_flies_as_
         .expect("the controller side runs");
     plant_side.both_succeeded(&o);
 
-    // The skew is real: the controller side measures the plant host's clock 100 ppm fast
-    // (the drift fit over the run; a few ppm of fit error).
+    // The skew is real: the controller side measures the plant host's clock that much fast
+    // or slow (the drift fit over the run; a few ppm of fit error).
     let cc = &json(&ctrl.join("timing.json"))["bridge"]["report"]["clock"];
     let drift = cc["estimate"]["drift_ppm"]
         .as_f64()
         .unwrap_or_else(|| panic!("no drift measured: {cc:#}"));
-    eprintln!("controller side: plant host drift {drift:.2} ppm (injected {SKEW_PPM})");
-    assert!((drift - SKEW_PPM).abs() < 10.0, "{cc:#}");
+    eprintln!("controller side: plant host drift {drift:.2} ppm (injected {skew_ppm})");
+    assert!((drift - skew_ppm).abs() < 10.0, "{cc:#}");
 
     // The plant side steered: its run clock's rate against its host clock is the skew, and
     // after the first 20 s the held offset stayed within the 250 µs a stamp may be off its
@@ -67,7 +75,7 @@ fn a_plant_host_100_ppm_fast_is_steered_onto_the_controllers_clock_and_flies_as_
         err * 1e-3,
         disc["updates"]
     );
-    assert!((rate - SKEW_PPM).abs() < 10.0, "{pc:#}");
+    assert!((rate - skew_ppm).abs() < 10.0, "{pc:#}");
     assert!(err < 250_000.0, "{pc:#}");
     // Its processes followed the line the bridge published.
     for p in ["plant-sim", "sensors"] {
@@ -81,11 +89,9 @@ fn a_plant_host_100_ppm_fast_is_steered_onto_the_controllers_clock_and_flies_as_
     }
 
     // The controller's samples stayed on its boundaries: every one was accepted (run free,
-    // for 40 s, 3493 of them were refused once the plant's clock had run 1 ms
-    // ahead). Held instants and failsafes are printed, not asserted: they also come from CPU
-    // contention, which delays the bridges (normal priority) whatever the clocks do (under
-    // stress-ng on both cores a split run without skew held 85 instants steered and 173 with
-    // 5 failsafes free-running).
+    // for 40 s, 3493 of them were refused once the plant's clock had run 1 ms ahead). Held
+    // instants and failsafes are printed, not asserted: they also come from CPU contention,
+    // which delays the relayed samples whatever the clocks do (docs/hil.md, "The bridge's priority").
     let t = &json(&ctrl.join("timing.json"))["processes"]["rt-controller"];
     let task = &t["extra"][0]["task"];
     let n = |k: &str| task[k].as_u64().unwrap_or(0);

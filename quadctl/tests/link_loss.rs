@@ -1,12 +1,13 @@
 //! A split run (issue 15) across two Linux network namespaces joined by a veth pair, over
-//! UDP, the link cut for 1 s mid-flight (an nftables rule drops everything on the plant side's
-//! veth, as a cable cut between the hosts would): the controller side enters its IMU-stale failsafe a few
-//! periods after the cut, the plant side its stale-command action, both leave them when the link
-//! returns, the vehicle does not diverge, and the bridges count what the outage cost (frames the
-//! link dropped, and the backlog that came late and was expired). Root only (namespaces);
-//! addresses only inside the namespaces the test creates and removes. Tolerances are in the
-//! run's own time (scenario seconds), bracketed by clock readings around the cut, so a stalled
-//! VM widens the bracket instead of failing the test.
+//! UDP, the link lost for 1 s mid-flight, two ways: an nftables rule drops everything at the
+//! plant host, or the controller host's interface goes down (a cable pulled from the Pi). The
+//! controller side enters its IMU-stale failsafe a few periods after the cut, the plant side its
+//! stale-command action, both leave them when the link returns, the vehicle does not diverge,
+//! and the bridges count what the outage cost (frames the link dropped, and the backlog that
+//! came late and was expired). Root only (namespaces); addresses only inside the namespaces the
+//! test creates and removes. Tolerances are in the run's own time (scenario seconds),
+//! bracketed by clock readings around the cut, so a stalled VM widens the bracket instead of
+//! failing the test.
 
 mod common;
 
@@ -14,8 +15,31 @@ use common::netns::{events, wait_for_plant_side, NetnsPair, ADDR_A};
 use common::{json, serial, short_scenario, text};
 use std::time::{Duration, Instant};
 
+/// How the link is lost for the second.
+#[derive(Clone, Copy, Debug)]
+enum Cut {
+    /// Every packet dropped at the plant host's firewall (nftables, both ways). Its sends fail
+    /// (EPERM), so its bridge closes the UDP link, and the controller side opens a new one
+    /// once the plant answers again.
+    Firewall,
+    /// The controller host's own interface down (`ip link set down`: a cable pulled from the
+    /// Pi): its sends fail (ENETUNREACH) and its bridge closes the link; the plant side's
+    /// sends vanish without an error, so it keeps its end until the lease runs out.
+    Interface,
+}
+
 #[test]
 fn a_one_second_link_cut_is_a_fault_both_sides_ride_out() {
+    fly_a_one_second_cut(Cut::Firewall);
+}
+
+#[test]
+fn a_one_second_interface_down_on_the_controller_host_is_ridden_out_too() {
+    fly_a_one_second_cut(Cut::Interface);
+}
+
+fn fly_a_one_second_cut(how: Cut) {
+    eprintln!("cut: {how:?}");
     let _g = serial();
     let Some(net) = NetnsPair::for_link_test() else {
         return;
@@ -59,11 +83,17 @@ fn a_one_second_link_cut_is_a_fault_both_sides_ride_out() {
         std::thread::sleep(Duration::from_millis(5));
     }
     let down_before = rt_runtime::now_ns();
-    net.link(false);
+    match how {
+        Cut::Firewall => net.link(false),
+        Cut::Interface => net.interface(false),
+    }
     let down_after = rt_runtime::now_ns();
     std::thread::sleep(Duration::from_secs(1));
     let up_before = rt_runtime::now_ns();
-    net.link(true);
+    match how {
+        Cut::Firewall => net.link(true),
+        Cut::Interface => net.interface(true),
+    }
     let up_after = rt_runtime::now_ns();
     let co =
         c.0.take()
@@ -112,9 +142,25 @@ fn a_one_second_link_cut_is_a_fault_both_sides_ride_out() {
         "controller: fresh input again at {:.3} s (age {:.3} ms)",
         fresh_again.0, fresh_again.1
     );
+    // How soon: over the firewall cut the plant side closed its link at once and the
+    // controller side opens a new one as soon as the plant answers again, so within 0.5 s of
+    // the link's return. With the controller's interface down the plant side still holds the
+    // old link and refuses a new one until its lease runs out (the bridge's `link_timing`),
+    // and the next attempt is at most a retry period later.
+    let lt = &json(&plant.join("proc/bridge.0.report.json"))["link_timing"];
+    let ms = |k: &str| {
+        lt[k]
+            .as_f64()
+            .unwrap_or_else(|| panic!("link_timing.{k}: {lt}"))
+            * 1e-3
+    };
+    let back_by = match how {
+        Cut::Firewall => up1 + 0.5,
+        Cut::Interface => up1.max(cut1 + ms("lease_ms")) + ms("reconnect_max_ms") + 0.5,
+    };
     assert!(
-        fresh_again.0 <= up1 + 0.5,
-        "fresh input only at {:.3} s after the link returned at {up1:.3} s",
+        fresh_again.0 <= back_by,
+        "fresh input only at {:.3} s after the link returned at {up1:.3} s (by {back_by:.3} s; {lt})",
         fresh_again.0
     );
     // The vehicle back in the envelope the law can take it from: the failsafe is left.
@@ -148,8 +194,8 @@ fn a_one_second_link_cut_is_a_fault_both_sides_ride_out() {
     );
     let stale_s = x["stale_cycles"].as_f64().expect("steps") * 1e-3;
     assert!(
-        stale_s <= up1 - cut0 + 0.5,
-        "stale for {stale_s} s after a 1 s cut"
+        stale_s <= back_by - cut0,
+        "stale for {stale_s} s after a 1 s cut (back by {back_by:.3} s)"
     );
 
     // No divergence: both records within 1 m of the reference throughout (the soak's bound).

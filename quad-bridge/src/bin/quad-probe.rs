@@ -60,6 +60,8 @@ struct ProbeReport {
 }
 
 fn main() {
+    // Zenoh's own log on stderr when RUST_LOG asks for it.
+    zenoh::try_init_log_from_env();
     let a = Args::parse();
     match probe(&a) {
         Ok(r) => {

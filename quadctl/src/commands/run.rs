@@ -71,6 +71,12 @@ pub struct RunArgs {
     /// boundaries by the two crystals' rate difference, docs/hil.md).
     #[arg(long, requires = "role")]
     pub free_run_clock: bool,
+    /// SCHED_FIFO priority of the bridge and of every thread it starts, below the run's
+    /// loops (controller 80, sensors 75, plant 70) and above ordinary load; 0 runs it at
+    /// normal priority (a comparison: docs/hil.md).
+    #[arg(long, requires = "role", default_value_t = realtime::BRIDGE_PRIORITY,
+          value_parser = clap::value_parser!(u8).range(0..=99))]
+    pub bridge_priority: u8,
     /// The run's TLS credentials, for tls/ and quic/ endpoints: mutual TLS and access control. The plant
     /// side creates them on first use; the controller host needs ca.pem, controller.pem and
     /// controller.key from there (docs/hil.md) [default: ~/.config/quadctl/hil].
@@ -128,6 +134,7 @@ pub fn run(a: RunArgs) -> Result<()> {
         join_timeout_s: a.join_timeout,
         same_clock: a.same_clock,
         free_run_clock: a.free_run_clock,
+        bridge_priority: a.bridge_priority,
         credentials: a.credentials.clone(),
     });
     a.rt.apply(o.rt_mut())?;

@@ -152,6 +152,21 @@ impl NetnsPair {
         }
     }
 
+    /// Takes namespace b's end of the veth down or brings it back up, as a cable pulled from
+    /// that host and plugged in again would: both ends lose their carrier, b's address stays
+    /// and its route returns with the link.
+    pub fn interface(&self, up: bool) -> Result<(), String> {
+        let state = if up { "up" } else { "down" };
+        if ip(&["-n", &self.b, "link", "set", &self.veth_b, state]) {
+            Ok(())
+        } else {
+            Err(format!(
+                "ip -n {} link set {} {state} failed",
+                self.b, self.veth_b
+            ))
+        }
+    }
+
     /// Drops `percent` % of the packets each way ([`NetnsPair::lose_fraction`]).
     pub fn lose(&self, percent: u32) -> Result<(), String> {
         self.lose_fraction(percent as f64 / 100.0)

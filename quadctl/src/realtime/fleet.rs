@@ -228,6 +228,7 @@ mod tests {
             join_timeout_s: 10.0,
             same_clock: false,
             free_run_clock: false,
+            bridge_priority: crate::realtime::BRIDGE_PRIORITY,
             credentials: None,
         });
         let v2 = vehicle_options(&o, 2).expect("vehicle 2");
@@ -250,6 +251,7 @@ mod tests {
             join_timeout_s: 10.0,
             same_clock: false,
             free_run_clock: false,
+            bridge_priority: crate::realtime::BRIDGE_PRIORITY,
             credentials: None,
         });
         assert!(vehicle_options(&o, 0).is_ok());

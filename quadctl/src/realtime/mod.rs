@@ -45,6 +45,14 @@ pub struct RunOptions {
     pub split: Option<Split>,
 }
 
+/// SCHED_FIFO priority of a split run's bridge and of every thread it starts (Zenoh's own
+/// inherit it): the relay is in the control loop's path, and at normal priority ordinary load
+/// on either host (a build, `stress-ng --cpu 2`) delayed relayed samples past the
+/// controller's deadlines. Below the default loops (controller 80, sensors 75, plant 70), so
+/// on each host the loop a sample is for runs before the relay's next one. The controller
+/// side starts its bridge before it learns the scenario, hence one default for both sides.
+pub const BRIDGE_PRIORITY: u8 = 60;
+
 /// Which side of a split run this host is, and how it reaches the other (issue 15).
 #[derive(Debug, Clone)]
 pub struct Split {
@@ -58,6 +66,8 @@ pub struct Split {
     pub same_clock: bool,
     /// Plant side: the run clock is not steered onto the controller's rate.
     pub free_run_clock: bool,
+    /// SCHED_FIFO priority of the bridge (0: normal scheduling).
+    pub bridge_priority: u8,
     /// The run's TLS credentials (with `tls/` endpoints); default
     /// [`credentials::default_dir`].
     pub credentials: Option<std::path::PathBuf>,

@@ -33,6 +33,7 @@ const END_MARGIN_S: f64 = 0.15;
 const SETUP_PRIORITY: i32 = 1;
 /// The bridge process of a split run.
 const BRIDGE: &str = "quad-bridge";
+
 /// How far past the join timeout the supervisor waits for its bridge's word.
 const JOIN_GRACE_S: f64 = 10.0;
 /// The least time between the first join and t0 a joining side needs to start its processes.
@@ -387,7 +388,7 @@ fn start_split(
         instance: 0,
         instances: Vec::new(),
         restart_at: None,
-        setup_priority: None,
+        setup_priority: (sp.bridge_priority > 0).then_some(i32::from(sp.bridge_priority)),
     };
     bridge.spawn(started)?;
     match agree(opts, sp, env, ctx, &mut bridge) {

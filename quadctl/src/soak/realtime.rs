@@ -1202,6 +1202,7 @@ pub fn run_realtime(
             join_timeout_s: 60.0,
             same_clock: false,
             free_run_clock: false,
+            bridge_priority: crate::realtime::BRIDGE_PRIORITY,
             credentials: None,
         });
         // This thread (the supervisor) and what it spawns run in the controller's namespace

@@ -63,6 +63,12 @@ impl NetnsPair {
     }
 
     /// Drops `percent` % of the packets each way, on arrival.
+    /// The controller side's (b's) interface down or up
+    /// ([`quadctl::netns::NetnsPair::interface`]).
+    pub fn interface(&self, up: bool) {
+        self.0.interface(up).expect("ip link set");
+    }
+
     pub fn lose(&self, percent: u32) {
         self.0.lose(percent).expect("the loss rules");
     }
