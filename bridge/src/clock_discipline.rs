@@ -41,14 +41,19 @@ impl Default for DisciplineConfig {
 /// What the discipline has done, for the bridge's report.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct DisciplineStatus {
-    /// The run clocks' offset when the discipline started (θ + D there, ns): it is held.
+    /// The run clocks' offset held (θ + D, ns): where the discipline started, until the other
+    /// side says which offset it maps with ([`ClockDiscipline::retarget`]).
     pub reference_offset_ns: f64,
     /// D now (ns) and its rate (ppm).
     pub correction_ns: f64,
     pub rate_ppm: f64,
     /// The mean rate since the start (ppm): the rate difference of the two clocks the
-    /// discipline found (the momentary `rate_ppm` also carries the law's correction).
+    /// discipline found, plus any slew onto a new reference (the momentary `rate_ppm` also
+    /// carries the law's correction).
     pub mean_rate_ppm: f64,
+    /// The mean rate after the first [`SETTLE_NS`] (ppm; 0 before): the rate difference
+    /// alone once the start's transients are over.
+    pub settled_rate_ppm: f64,
     /// The error D* − D at the newest update (ns).
     pub error_ns: f64,
     /// Largest |error| after the first [`SETTLE_NS`] (ns).
@@ -69,6 +74,8 @@ pub struct ClockDiscipline {
     /// Integral part of the rate (ppb).
     integral_ppb: f64,
     last_ns: u64,
+    /// (host ns, D) at the first update past [`SETTLE_NS`].
+    settled_at: Option<(u64, i64)>,
     status: DisciplineStatus,
 }
 
@@ -97,11 +104,13 @@ impl ClockDiscipline {
             line,
             integral_ppb: line.rate_ppb as f64,
             last_ns: host_ns,
+            settled_at: None,
             status: DisciplineStatus {
                 reference_offset_ns: reference,
                 correction_ns: d_now as f64,
                 rate_ppm: 0.0,
                 mean_rate_ppm: 0.0,
+                settled_rate_ppm: 0.0,
                 error_ns: 0.0,
                 max_error_after_settle_ns: 0.0,
                 updates: 0,
@@ -148,8 +157,20 @@ impl ClockDiscipline {
         }
         if span >= SETTLE_NS {
             s.max_error_after_settle_ns = s.max_error_after_settle_ns.max(error.abs());
+            let (h0, d0) = *self.settled_at.get_or_insert((host_ns, d_now));
+            if host_ns > h0 {
+                s.settled_rate_ppm = (d_now - d0) as f64 / (host_ns - h0) as f64 * 1e6;
+            }
         }
         self.line
+    }
+
+    /// Holds the run clocks' offset at `reference` from now on (the offset the other side
+    /// maps this side's stamps with, once it is known): the line stays continuous and the
+    /// law slews onto the new reference at its own rate, within the clamp.
+    pub fn retarget(&mut self, reference: f64) {
+        self.reference = reference;
+        self.status.reference_offset_ns = reference;
     }
 
     pub fn line(&self) -> RunOffset {
@@ -224,6 +245,43 @@ mod tests {
             .fold(0.0, f64::max);
         eprintln!("±50 µs wander: worst run-clock error after 30 s {worst:.0} ns");
         assert!(worst < 25_000.0, "{worst} ns");
+    }
+
+    #[test]
+    fn a_new_reference_is_slewed_onto_without_a_step() {
+        // Steering since 3 s before the other side's join fixed its mapping 300 µs away (100
+        // ppm for 3 s): the run clocks' offset must move there and stay.
+        let start = 1_000_000_000_000u64;
+        let (theta0, drift) = (7.0e9, 100.0e-6);
+        let theta = |h: u64| theta0 + drift * (h - start) as f64;
+        let mut d = ClockDiscipline::start(DisciplineConfig::default(), start, theta(start));
+        let target = theta0 + 300_000.0;
+        let mut prev = d.line();
+        let mut worst_late = 0.0f64;
+        for i in 1..=1200u64 {
+            let h = start + i * 100_000_000;
+            if i == 30 {
+                d.retarget(target);
+                assert_eq!(d.reference_offset_ns(), target);
+            }
+            let line = d.update(h, theta(h));
+            assert!((prev.at(h) - line.at(h)).abs() <= 1, "a step at {i}");
+            assert!(line.rate_ppb.abs() <= 500_000, "{line:?}");
+            prev = line;
+            if i >= 600 {
+                worst_late = worst_late.max((theta(h) + line.at(h) as f64 - target).abs());
+            }
+        }
+        assert!(
+            worst_late < 1_000.0,
+            "{worst_late} ns off the new reference"
+        );
+        assert_eq!(d.status().reference_offset_ns, target);
+        // D follows −θ: −100 ppm once settled; the 300 µs slew up is in the mean since the
+        // start (−97.5 ppm over 120 s), not in the settled rate.
+        let st = d.status();
+        assert!(st.mean_rate_ppm > -99.0, "{st:?}");
+        assert!((st.settled_rate_ppm + 100.0).abs() < 0.5, "{st:?}");
     }
 
     #[test]

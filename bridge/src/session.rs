@@ -62,7 +62,9 @@ pub struct ClockPing {
 }
 
 /// A clock pong: t1 echoed, the answer's receipt t2 and reply t3 (host clock), the answering
-/// run, and the answering side's run-clock offset D at t3 (ns).
+/// run, the answering side's run-clock offset D at t3 (ns), and the offset (asker's run clock
+/// − answerer's, ns) the answering side maps the asker's stamps with when that is fixed (the
+/// joining side maps with its join's): the plant side holds its run clock there.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct ClockPong {
     pub run_id: u64,
@@ -70,10 +72,14 @@ pub struct ClockPong {
     pub t2: u64,
     pub t3: u64,
     pub run_offset_ns: i64,
+    pub maps_with_ns: Option<i64>,
 }
 
 const PING_MAGIC: u32 = 0x5143_4b31; // "QCK1"
-const PONG_MAGIC: u32 = 0x5143_4b33; // "QCK3"
+const PONG_MAGIC: u32 = 0x5143_4b34; // "QCK4"
+
+/// `maps_with_ns` on the wire when the answering side maps with a live estimate.
+const NOT_FIXED: i64 = i64::MIN;
 
 fn word(b: &[u8], i: usize) -> Option<u64> {
     Some(u64::from_le_bytes(b.get(i..i + 8)?.try_into().ok()?))
@@ -94,11 +100,12 @@ impl ClockPing {
 }
 
 impl ClockPong {
-    pub fn encode(&self) -> [u8; 44] {
-        let mut b = [0u8; 44];
+    pub fn encode(&self) -> [u8; 52] {
+        let mut b = [0u8; 52];
         b[..4].copy_from_slice(&PONG_MAGIC.to_le_bytes());
         let d = self.run_offset_ns as u64;
-        for (i, v) in [self.run_id, self.t1, self.t2, self.t3, d]
+        let m = self.maps_with_ns.unwrap_or(NOT_FIXED) as u64;
+        for (i, v) in [self.run_id, self.t1, self.t2, self.t3, d, m]
             .iter()
             .enumerate()
         {
@@ -108,13 +115,14 @@ impl ClockPong {
     }
 
     pub fn decode(b: &[u8]) -> Option<Self> {
-        (b.len() == 44 && b[..4] == PONG_MAGIC.to_le_bytes()).then_some(())?;
+        (b.len() == 52 && b[..4] == PONG_MAGIC.to_le_bytes()).then_some(())?;
         Some(Self {
             run_id: word(b, 4)?,
             t1: word(b, 12)?,
             t2: word(b, 20)?,
             t3: word(b, 28)?,
             run_offset_ns: word(b, 36)? as i64,
+            maps_with_ns: Some(word(b, 44)? as i64).filter(|&m| m != NOT_FIXED),
         })
     }
 
@@ -143,11 +151,17 @@ mod tests {
             t2: 2,
             t3: u64::MAX,
             run_offset_ns: -1_234_567,
+            maps_with_ns: Some(-26_880),
         };
         assert_eq!(ClockPong::decode(&q.encode()), Some(q));
+        let live = ClockPong {
+            maps_with_ns: None,
+            ..q
+        };
+        assert_eq!(ClockPong::decode(&live.encode()), Some(live));
         assert_eq!(ClockPong::decode(&p.encode()), None, "a ping is no pong");
         assert_eq!(ClockPing::decode(&q.encode()), None);
-        assert_eq!(ClockPong::decode(&q.encode()[..43]), None, "short");
+        assert_eq!(ClockPong::decode(&q.encode()[..51]), None, "short");
         let mut bad = q.encode();
         bad[0] ^= 1;
         assert_eq!(ClockPong::decode(&bad), None, "magic");

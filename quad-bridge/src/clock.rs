@@ -49,6 +49,9 @@ pub struct ClockState {
     pub uncertainty_max_ns: Option<f64>,
     /// The peer's run-clock offset D, from its newest pong (ns).
     pub peer_run_offset_ns: i64,
+    /// The offset (this run clock − the peer's, ns) the peer maps this side's stamps with,
+    /// when it is fixed (the controller side's join), from its newest pong.
+    pub peer_maps_with_ns: Option<i64>,
     /// The plant side steering its run clock onto the controller's rate (None: not steered,
     /// the controller side, `--free-run-clock`, or no estimate yet).
     pub discipline: Option<DisciplineStatus>,
@@ -70,12 +73,14 @@ pub fn lock(c: &SharedClock) -> std::sync::MutexGuard<'_, ClockState> {
     c.lock().unwrap_or_else(|e| e.into_inner())
 }
 
-/// Answers the other side's pings for run `run_id` (its stamps on this host's clock).
+/// Answers the other side's pings for run `run_id` (its stamps on this host's clock), saying
+/// which offset this side maps the other's stamps with when it is fixed (`maps_with_ns`).
 pub fn serve(
     session: &zenoh::Session,
     vehicle: &VehicleId,
     me: Role,
     run_id: u64,
+    maps_with_ns: Option<i64>,
 ) -> Result<zenoh::query::Queryable<()>> {
     session
         .declare_queryable(clock_key(vehicle, me))
@@ -94,6 +99,7 @@ pub fn serve(
                 t2,
                 t3,
                 run_offset_ns: run_offset().at(t3),
+                maps_with_ns,
             };
             let _ = query
                 .reply(query.key_expr().clone(), pong.encode().to_vec())
@@ -131,6 +137,7 @@ pub fn ping_once(
     let mut answered = false;
     let mut others = 0;
     let mut peer_d = None;
+    let mut peer_maps = None;
     while let Ok(reply) = replies.recv() {
         let t4 = host_now_ns();
         let Ok(sample) = reply.result() else { continue };
@@ -145,6 +152,7 @@ pub fn ping_once(
             sync.add(pong.exchange(t4));
             answered = true;
             peer_d = Some(pong.run_offset_ns);
+            peer_maps = Some(pong.maps_with_ns);
         }
     }
     let mut s = lock(state);
@@ -152,6 +160,9 @@ pub fn ping_once(
     s.other_run_pongs += others;
     if let Some(d) = peer_d {
         s.peer_run_offset_ns = d;
+    }
+    if let Some(m) = peer_maps {
+        s.peer_maps_with_ns = m;
     }
     if !answered {
         s.unanswered += 1;
@@ -251,6 +262,16 @@ impl RunClockSteering {
             }
             Some(d) => d,
         };
+        // Once the controller side has joined, hold the offset it maps this side's stamps
+        // with (its join's; peer − this on its side, so this side's reference is its
+        // negative). The steering's own start is a few seconds off the join's, and at 100 ppm
+        // that left the plant's samples ±0.3 ms off the controller's boundaries.
+        if let Some(m) = s.peer_maps_with_ns {
+            let r = -(m as f64);
+            if d.reference_offset_ns() != r {
+                d.retarget(r);
+            }
+        }
         let line = d.update(h, theta);
         set_run_offset(line);
         s.discipline = Some(d.status());

@@ -286,7 +286,10 @@ fn run(a: Args) -> Result<()> {
     };
     let env = msgs::RunEnv::new(run_id, &a.child.prefix, &a.child.ipc_root)
         .context("the run's iceoryx2 environment")?;
-    let _clock_queryable = clock::serve(&session, &vehicle, role, run_id)?;
+    // The joining side maps the other's stamps with its join's offset from here on, and says
+    // so in its pongs: the plant side holds its run clock there.
+    let maps_with = joined.as_ref().map(|j| j.offset_ns.round() as i64);
+    let _clock_queryable = clock::serve(&session, &vehicle, role, run_id, maps_with)?;
     if a.free_run_clock && role != Role::Plant {
         anyhow::bail!("--free-run-clock: only the plant side steers its run clock");
     }

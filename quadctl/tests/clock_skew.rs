@@ -65,18 +65,31 @@ fn fly_with_the_plant_host_skewed(skew_ppm: f64) {
     // instant (rt_controller::task::INSTANT_TOLERANCE_NS).
     let pc = &json(&plant.join("timing.json"))["bridge"]["report"]["clock"];
     let disc = &pc["discipline"];
-    let rate = disc["mean_rate_ppm"]
+    let rate = disc["settled_rate_ppm"]
         .as_f64()
         .unwrap_or_else(|| panic!("the plant side did not steer: {pc:#}"));
     let err = disc["max_error_after_settle_ns"].as_f64().expect("error");
     eprintln!(
-        "plant side: run clock mean rate {rate:.2} ppm, correction {:.1} µs, max error after 20 s {:.1} µs, {} updates",
+        "plant side: run clock rate after 20 s {rate:.2} ppm (mean {:.2}), correction {:.1} µs, max error after 20 s {:.1} µs, {} updates",
+        disc["mean_rate_ppm"].as_f64().unwrap_or(f64::NAN),
         disc["correction_ns"].as_f64().unwrap_or(f64::NAN) * 1e-3,
         err * 1e-3,
         disc["updates"]
     );
     assert!((rate - skew_ppm).abs() < 10.0, "{pc:#}");
     assert!(err < 250_000.0, "{pc:#}");
+    // It held the offset the controller side maps its stamps with (the join's, from the
+    // controller's pongs), not the one it measured when it began steering a few seconds
+    // before: at 100 ppm that put the plant's samples ±0.3 ms off the controller's
+    // boundaries (input age p50 0 µs fast, 490 µs slow; one host 112 µs).
+    let join = json(&ctrl.join("proc/session.joined.json"))["offset_ns"]
+        .as_f64()
+        .expect("the controller's join offset");
+    let held = disc["reference_offset_ns"].as_f64().expect("reference");
+    assert!(
+        (held + join).abs() <= 1.0,
+        "held {held} ns, the join mapped with {join} ns"
+    );
     // Its processes followed the line the bridge published.
     for p in ["plant-sim", "sensors"] {
         let r = json(&plant.join(format!("proc/{p}.0.report.json")));

@@ -1167,7 +1167,8 @@ pub fn table(summary: &RunSummary, timing: &Value) -> String {
     if let Some(d) = clock["discipline"].as_object() {
         let f = |k: &str| d.get(k).and_then(Value::as_f64).unwrap_or(f64::NAN);
         s += &format!(
-            "run clock steered onto the controller's: mean rate {:.2} ppm, correction {:.1} µs (error now {:.1} µs, max after 20 s {:.1} µs, {} updates)\n",
+            "run clock steered onto the controller's: rate after 20 s {:.2} ppm (mean {:.2}), correction {:.1} µs (error now {:.1} µs, max after 20 s {:.1} µs, {} updates)\n",
+            f("settled_rate_ppm"),
             f("mean_rate_ppm"),
             f("correction_ns") * 1e-3,
             f("error_ns") * 1e-3,
