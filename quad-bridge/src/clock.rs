@@ -267,10 +267,7 @@ impl RunClockSteering {
         // negative). The steering's own start is a few seconds off the join's, and at 100 ppm
         // that left the plant's samples ±0.3 ms off the controller's boundaries.
         if let Some(m) = s.peer_maps_with_ns {
-            let r = -(m as f64);
-            if d.reference_offset_ns() != r {
-                d.retarget(r);
-            }
+            d.retarget(-(m as f64));
         }
         let line = d.update(h, theta);
         set_run_offset(line);

@@ -3,8 +3,8 @@
 //! and Zenoh, over `udp/` and over `quic/` (TLS 1.3 datagrams with the run's credentials,
 //! made for the bench in its scratch directory), against a plain UDP relay of the same bytes,
 //! in one run, message by message in turn, beside cyclictest. As root the two hosts are two
-//! network namespaces joined by a veth pair (the bridges and the relay's sockets inside; iceoryx2, shared memory, is not
-//! namespaced); else both on loopback. Each path has its own two iceoryx2 roots, so neither
+//! network namespaces joined by a veth pair (the bridges and the relay's sockets inside;
+//! iceoryx2, shared memory, is not namespaced); else both on loopback. Each path has its own two iceoryx2 roots, so neither
 //! sees the other's samples. Never asserts a timing.
 
 use crate::netns::{ip, is_root};

@@ -28,6 +28,16 @@ enum Cut {
     Interface,
 }
 
+impl Cut {
+    /// Loses the link this way (`up` false) or gives it back.
+    fn set(self, net: &NetnsPair, up: bool) {
+        match self {
+            Cut::Firewall => net.link(up),
+            Cut::Interface => net.interface(up),
+        }
+    }
+}
+
 #[test]
 fn a_one_second_link_cut_is_a_fault_both_sides_ride_out() {
     fly_a_one_second_cut(Cut::Firewall);
@@ -83,17 +93,11 @@ fn fly_a_one_second_cut(how: Cut) {
         std::thread::sleep(Duration::from_millis(5));
     }
     let down_before = rt_runtime::now_ns();
-    match how {
-        Cut::Firewall => net.link(false),
-        Cut::Interface => net.interface(false),
-    }
+    how.set(&net, false);
     let down_after = rt_runtime::now_ns();
     std::thread::sleep(Duration::from_secs(1));
     let up_before = rt_runtime::now_ns();
-    match how {
-        Cut::Firewall => net.link(true),
-        Cut::Interface => net.interface(true),
-    }
+    how.set(&net, true);
     let up_after = rt_runtime::now_ns();
     let co =
         c.0.take()

@@ -33,7 +33,6 @@ const END_MARGIN_S: f64 = 0.15;
 const SETUP_PRIORITY: i32 = 1;
 /// The bridge process of a split run.
 const BRIDGE: &str = "quad-bridge";
-
 /// How far past the join timeout the supervisor waits for its bridge's word.
 const JOIN_GRACE_S: f64 = 10.0;
 /// The least time between the first join and t0 a joining side needs to start its processes.

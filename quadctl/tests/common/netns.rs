@@ -62,13 +62,13 @@ impl NetnsPair {
         self.0.link(up).expect("the link's nftables rule");
     }
 
-    /// Drops `percent` % of the packets each way, on arrival.
     /// The controller side's (b's) interface down or up
     /// ([`quadctl::netns::NetnsPair::interface`]).
     pub fn interface(&self, up: bool) {
         self.0.interface(up).expect("ip link set");
     }
 
+    /// Drops `percent` % of the packets each way, on arrival.
     pub fn lose(&self, percent: u32) {
         self.0.lose(percent).expect("the loss rules");
     }
